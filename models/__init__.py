@@ -1,0 +1,1 @@
+"""MJCF models shipped with quadmj (installed as the package ``quadmj.models``)."""

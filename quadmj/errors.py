@@ -1,0 +1,9 @@
+"""Errors quadmj raises for bad input: the CLI turns them into exit code 2."""
+
+from __future__ import annotations
+
+__all__ = ["InputError"]
+
+
+class InputError(ValueError):
+    """Input that quadmj cannot use; the message says what was wrong and what was expected."""

@@ -1,0 +1,359 @@
+"""The report's analytic model: continuous dynamics, explicit Euler, exact derivatives.
+
+Notation (report, Introduction), used throughout quadmj:
+
+  x = [xp, yp, alpha, theta, vx, vy, w_alpha, w_theta]   state [8]
+      (m, m, rad, rad, m/s, m/s, rad/s, rad/s); (xp, yp) is the drone's centre of mass,
+      alpha the link angle from the downward vertical (absolute), theta the drone's roll.
+  u = [Fs, Fd] = [Fl + Fr, Fr - Fl]                       input [2] (N)
+  p = Params (Table 1): M, m, J, g, L, l
+
+Continuous dynamics f(x, u) = dx/dt (the Introduction's equations, which are right):
+
+  (M+m) dvx = m L w_alpha^2 sin(alpha) - Fs (sin(theta) - m/M sin(alpha-theta) cos(alpha))
+  (M+m) dvy = -m L w_alpha^2 cos(alpha) + Fs (cos(theta) + m/M sin(alpha-theta) sin(alpha))
+              - (M+m) g
+  M L dw_alpha = -Fs sin(alpha - theta)
+  J dw_theta = l Fd
+
+Discrete dynamics (report (1.1), with its two typos corrected: explicit Euler of the above):
+
+  x[t+1] = F(x[t], u[t]) = x[t] + dt f(x[t], u[t])
+  A = dF/dx = I + dt df/dx   [8, 8]        B = dF/du = dt df/du   [8, 2]
+
+With rho = m/M and phi = 2 alpha - theta the thrust directions simplify to
+  sin(theta) - rho sin(alpha-theta) cos(alpha) = (1 + rho/2) sin(theta) - rho/2 sin(phi)
+  cos(theta) + rho sin(alpha-theta) sin(alpha) = (1 + rho/2) cos(theta) - rho/2 cos(phi)
+which is the form the derivative code below uses.
+
+Every public function accepts one state ``x: [8]`` with ``u: [2]`` or a trajectory
+``X: [T, 8]`` with ``U: [T, 2]`` (any leading shape, the same for both), in float64.
+The compiled kernels (numba, cached on disk) are the single implementation; the public
+functions validate their input and call them.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from quadmj.errors import InputError
+from quadmj.params import Params
+
+__all__ = [
+    "INPUT_NAMES",
+    "NU",
+    "NX",
+    "STATE_NAMES",
+    "continuous_jacobians",
+    "dynamics",
+    "dynamics_hessian",
+    "jacobians",
+    "rollout",
+    "step",
+]
+
+NX = 8
+NU = 2
+STATE_NAMES = ("xp", "yp", "alpha", "theta", "vx", "vy", "w_alpha", "w_theta")
+STATE_UNITS = ("m", "m", "rad", "rad", "m/s", "m/s", "rad/s", "rad/s")
+INPUT_NAMES = ("Fs", "Fd")
+INPUT_UNITS = ("N", "N")
+
+_DEFAULT_PARAMS = Params()
+
+_jit = numba.njit(cache=True, nogil=True)
+
+# ----------------------------------------------------------------------------------------
+# Compiled kernels. p = [M, m, J, g, L, l] (Params.as_array()).
+# ----------------------------------------------------------------------------------------
+
+
+@_jit
+def f_into(x, u, p, out):
+    """out[8] = f(x, u), the continuous-time derivative."""
+    M, m, J, g, L, l = p[0], p[1], p[2], p[3], p[4], p[5]
+    alpha, theta, w = x[2], x[3], x[6]
+    Fs, Fd = u[0], u[1]
+    rho = m / M
+    phi = 2.0 * alpha - theta
+    st, ct = np.sin(theta), np.cos(theta)
+    # Written so that hover (theta = phi = 0, Fs = (M+m) g) gives exactly zero.
+    g4 = st + 0.5 * rho * (st - np.sin(phi))
+    g5 = ct + 0.5 * rho * (ct - np.cos(phi))
+    mLw2 = m * L * w * w
+    S = M + m
+    out[0] = x[4]
+    out[1] = x[5]
+    out[2] = x[6]
+    out[3] = x[7]
+    out[4] = (mLw2 * np.sin(alpha) - Fs * g4) / S
+    out[5] = (-mLw2 * np.cos(alpha) + Fs * g5 - S * g) / S
+    out[6] = -Fs * np.sin(alpha - theta) / (M * L)
+    out[7] = l * Fd / J
+
+
+@_jit
+def step_into(x, u, p, dt, out):
+    """out[8] = x + dt f(x, u), the explicit-Euler step (out may not alias x)."""
+    f_into(x, u, p, out)
+    for i in range(8):
+        out[i] = x[i] + dt * out[i]
+
+
+@_jit
+def continuous_jacobians_into(x, u, p, Ac, Bc):
+    """Ac[8, 8] = df/dx, Bc[8, 2] = df/du (every entry written)."""
+    M, m, J, L, l = p[0], p[1], p[2], p[4], p[5]
+    alpha, theta, w = x[2], x[3], x[6]
+    Fs = u[0]
+    rho = m / M
+    k = 1.0 + 0.5 * rho
+    phi = 2.0 * alpha - theta
+    sp, cp = np.sin(phi), np.cos(phi)
+    st, ct = np.sin(theta), np.cos(theta)
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    sat, cat = np.sin(alpha - theta), np.cos(alpha - theta)
+    S = M + m
+    mL = m * L
+    g4 = k * st - 0.5 * rho * sp
+    g5 = k * ct - 0.5 * rho * cp
+    for i in range(8):
+        for j in range(8):
+            Ac[i, j] = 0.0
+        Bc[i, 0] = 0.0
+        Bc[i, 1] = 0.0
+    Ac[0, 4] = 1.0
+    Ac[1, 5] = 1.0
+    Ac[2, 6] = 1.0
+    Ac[3, 7] = 1.0
+    # vx row: (mL w^2 sin(alpha) - Fs g4) / S
+    Ac[4, 2] = (mL * w * w * ca + Fs * rho * cp) / S
+    Ac[4, 3] = -Fs * (k * ct + 0.5 * rho * cp) / S
+    Ac[4, 6] = 2.0 * mL * w * sa / S
+    Bc[4, 0] = -g4 / S
+    # vy row: (-mL w^2 cos(alpha) + Fs g5) / S - g
+    Ac[5, 2] = (mL * w * w * sa + Fs * rho * sp) / S
+    Ac[5, 3] = -Fs * (k * st + 0.5 * rho * sp) / S
+    Ac[5, 6] = -2.0 * mL * w * ca / S
+    Bc[5, 0] = g5 / S
+    # w_alpha row: -Fs sin(alpha - theta) / (M L)
+    Ac[6, 2] = -Fs * cat / (M * L)
+    Ac[6, 3] = Fs * cat / (M * L)
+    Bc[6, 0] = -sat / (M * L)
+    # w_theta row: l Fd / J
+    Bc[7, 1] = l / J
+
+
+@_jit
+def jacobians_into(x, u, p, dt, A, B):
+    """A[8, 8] = I + dt df/dx, B[8, 2] = dt df/du."""
+    continuous_jacobians_into(x, u, p, A, B)
+    for i in range(8):
+        for j in range(8):
+            A[i, j] *= dt
+        A[i, i] += 1.0
+        B[i, 0] *= dt
+        B[i, 1] *= dt
+
+
+@_jit
+def hessian_contract_into(x, u, p, lam, H):
+    """H[10, 10] = sum_i lam[i] d^2 f_i / dz^2 with z = [x, u] (continuous f).
+
+    Only the vx, vy and w_alpha rows of f are nonlinear; their second derivatives
+    involve alpha (z2), theta (z3), w_alpha (z6) and Fs (z8).
+    """
+    M, m, L = p[0], p[1], p[4]
+    alpha, theta, w = x[2], x[3], x[6]
+    Fs = u[0]
+    rho = m / M
+    k = 1.0 + 0.5 * rho
+    phi = 2.0 * alpha - theta
+    sp, cp = np.sin(phi), np.cos(phi)
+    st, ct = np.sin(theta), np.cos(theta)
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    sat, cat = np.sin(alpha - theta), np.cos(alpha - theta)
+    S = M + m
+    mL = m * L
+    l4 = lam[4] / S
+    l5 = lam[5] / S
+    l6 = lam[6] / (M * L)
+    for i in range(10):
+        for j in range(10):
+            H[i, j] = 0.0
+    # d2/dalpha2
+    H[2, 2] = (
+        l4 * (-mL * w * w * sa - Fs * 2.0 * rho * sp)
+        + l5 * (mL * w * w * ca + Fs * 2.0 * rho * cp)
+        + l6 * (Fs * sat)
+    )
+    # d2/dalpha dtheta
+    H[2, 3] = l4 * (Fs * rho * sp) + l5 * (-Fs * rho * cp) + l6 * (-Fs * sat)
+    # d2/dtheta2
+    H[3, 3] = (
+        l4 * (-Fs * (-k * st + 0.5 * rho * sp))
+        + l5 * (Fs * (-k * ct + 0.5 * rho * cp))
+        + l6 * (Fs * sat)
+    )
+    # d2/dalpha dw, d2/dw2
+    H[2, 6] = l4 * (2.0 * mL * w * ca) + l5 * (2.0 * mL * w * sa)
+    H[6, 6] = l4 * (2.0 * mL * sa) + l5 * (-2.0 * mL * ca)
+    # d2/d(alpha, theta) dFs
+    H[2, 8] = l4 * (rho * cp) + l5 * (rho * sp) + l6 * (-cat)
+    H[3, 8] = l4 * (-(k * ct + 0.5 * rho * cp)) + l5 * (-(k * st + 0.5 * rho * sp)) + l6 * cat
+    for i, j in ((2, 3), (2, 6), (2, 8), (3, 8)):
+        H[j, i] = H[i, j]
+
+
+@_jit
+def _dynamics_batch(X, U, p, out):
+    for t in range(X.shape[0]):
+        f_into(X[t], U[t], p, out[t])
+
+
+@_jit
+def _continuous_jacobians_batch(X, U, p, Ac, Bc):
+    for t in range(X.shape[0]):
+        continuous_jacobians_into(X[t], U[t], p, Ac[t], Bc[t])
+
+
+@_jit
+def jacobians_batch(X, U, p, dt, A, B):
+    """A[t], B[t] along a trajectory; X: [T, 8] (or longer), U: [T, 2]."""
+    for t in range(U.shape[0]):
+        jacobians_into(X[t], U[t], p, dt, A[t], B[t])
+
+
+@_jit
+def _hessian_batch(X, U, p, lam, H):
+    for t in range(X.shape[0]):
+        hessian_contract_into(X[t], U[t], p, lam[t], H[t])
+
+
+@_jit
+def rollout_into(x0, U, p, dt, X):
+    """Open-loop explicit-Euler rollout: X[0] = x0, X[t+1] = F(X[t], U[t]); X: [T+1, 8]."""
+    for i in range(8):
+        X[0, i] = x0[i]
+    for t in range(U.shape[0]):
+        step_into(X[t], U[t], p, dt, X[t + 1])
+
+
+# ----------------------------------------------------------------------------------------
+# Validated public API.
+# ----------------------------------------------------------------------------------------
+
+
+def as_float_array(value, name: str, trailing: tuple[int, ...], meaning: str) -> np.ndarray:
+    """``value`` as a C-contiguous float64 array whose trailing shape is ``trailing``.
+
+    Raises InputError (a ValueError) naming ``name`` when the shape is wrong or a value is
+    not finite.
+    """
+    try:
+        arr = np.ascontiguousarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{name} must be a numeric array ({meaning}): {exc}") from None
+    k = len(trailing)
+    if arr.ndim < k or arr.shape[arr.ndim - k :] != trailing:
+        want = "[..., " + ", ".join(map(str, trailing)) + "]"
+        raise InputError(f"{name} must have shape {want} ({meaning}), got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise InputError(f"{name} must be finite, got {arr[tuple(bad)]} at index {tuple(bad)}")
+    return arr
+
+
+def _states_inputs(x, u) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    x = as_float_array(x, "x", (NX,), "state [xp, yp, alpha, theta, vx, vy, w_alpha, w_theta]")
+    u = as_float_array(u, "u", (NU,), "input [Fs, Fd]")
+    lead = x.shape[:-1]
+    if u.shape[:-1] != lead:
+        raise InputError(
+            f"x and u must have the same leading shape, got x {x.shape} and u {u.shape}"
+        )
+    return x.reshape(-1, NX), u.reshape(-1, NU), lead
+
+
+def _param_array(params: Params | None) -> np.ndarray:
+    if params is None:
+        params = _DEFAULT_PARAMS
+    if not isinstance(params, Params):
+        raise TypeError(f"params must be a quadmj.Params, got {type(params).__name__}")
+    return params.as_array()
+
+
+def check_dt(dt: float) -> float:
+    """``dt`` as a positive finite float, else ValueError."""
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        raise InputError(f"dt must be a positive number of seconds, got {dt!r}") from None
+    if not np.isfinite(dt) or dt <= 0:
+        raise InputError(f"dt must be a positive number of seconds, got {dt!r}")
+    return dt
+
+
+def dynamics(x, u, *, params: Params | None = None) -> np.ndarray:
+    """Continuous-time derivative f(x, u); x: [..., 8], u: [..., 2] -> [..., 8]."""
+    X, U, lead = _states_inputs(x, u)
+    out = np.empty_like(X)
+    _dynamics_batch(X, U, _param_array(params), out)
+    return out.reshape(*lead, NX)
+
+
+def step(x, u, *, dt: float, params: Params | None = None) -> np.ndarray:
+    """Explicit-Euler step x + dt f(x, u); x: [..., 8], u: [..., 2] -> [..., 8]."""
+    dt = check_dt(dt)
+    X, U, lead = _states_inputs(x, u)
+    out = np.empty_like(X)
+    _dynamics_batch(X, U, _param_array(params), out)
+    return (X + dt * out).reshape(*lead, NX)
+
+
+def continuous_jacobians(x, u, *, params: Params | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """df/dx: [..., 8, 8] and df/du: [..., 8, 2] at (x, u)."""
+    X, U, lead = _states_inputs(x, u)
+    n = X.shape[0]
+    Ac = np.empty((n, NX, NX))
+    Bc = np.empty((n, NX, NU))
+    _continuous_jacobians_batch(X, U, _param_array(params), Ac, Bc)
+    return Ac.reshape(*lead, NX, NX), Bc.reshape(*lead, NX, NU)
+
+
+def jacobians(x, u, *, dt: float, params: Params | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact Jacobians of the Euler step: A = I + dt df/dx [..., 8, 8], B = dt df/du [..., 8, 2]."""
+    dt = check_dt(dt)
+    X, U, lead = _states_inputs(x, u)
+    n = X.shape[0]
+    A = np.empty((n, NX, NX))
+    B = np.empty((n, NX, NU))
+    jacobians_batch(X, U, _param_array(params), dt, A, B)
+    return A.reshape(*lead, NX, NX), B.reshape(*lead, NX, NU)
+
+
+def dynamics_hessian(x, u, lam, *, params: Params | None = None) -> np.ndarray:
+    """sum_i lam_i d^2 f_i / dz^2 with z = [x, u]: [..., 10, 10] (continuous f).
+
+    The Euler step's is ``dt`` times this. ``lam``: [..., 8], a co-state.
+    """
+    X, U, lead = _states_inputs(x, u)
+    lam = as_float_array(lam, "lam", (NX,), "co-state, one weight per state equation")
+    if lam.shape[:-1] != lead:
+        raise InputError(f"lam must have the leading shape of x {lead}, got {lam.shape}")
+    H = np.empty((X.shape[0], NX + NU, NX + NU))
+    _hessian_batch(X, U, _param_array(params), lam.reshape(-1, NX), H)
+    return H.reshape(*lead, NX + NU, NX + NU)
+
+
+def rollout(x0, U, *, dt: float, params: Params | None = None) -> np.ndarray:
+    """Open-loop Euler rollout from x0: [8] under U: [T, 2] -> X: [T+1, 8]."""
+    dt = check_dt(dt)
+    x0 = as_float_array(x0, "x0", (NX,), "initial state")
+    U = as_float_array(U, "U", (NU,), "input sequence [Fs, Fd]")
+    if x0.ndim != 1 or U.ndim != 2:
+        raise InputError(f"x0 must be [8] and U [T, 2], got {x0.shape} and {U.shape}")
+    X = np.empty((U.shape[0] + 1, NX))
+    rollout_into(x0, U, _param_array(params), dt, X)
+    return X

@@ -1,0 +1,107 @@
+"""Model variants do what they claim in the compiled model and in the physics."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from quadmj.equilibria import hover
+from quadmj.errors import InputError
+from quadmj.twin import TwinMap, load_model
+from quadmj.variants import AIR_DENSITY, Mismatch, make_variant
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    m = load_model()
+    return m, TwinMap(m)
+
+
+def test_nominal_variant_is_the_shipped_model(nominal):
+    m, _ = nominal
+    v = make_variant()
+    np.testing.assert_array_equal(v.body_mass, m.body_mass)
+    np.testing.assert_array_equal(v.body_ipos, m.body_ipos)
+    assert Mismatch().is_nominal and Mismatch().describe() == "nominal"
+
+
+def test_scales_appear_in_the_compiled_model(nominal):
+    m, tm = nominal
+    v = make_variant(
+        Mismatch(load_mass=1.3, link_length=1.2, drone_mass=0.9, drone_inertia=1.5, rotor_arm=0.8)
+    )
+    assert v.body_mass[tm.load_body] == pytest.approx(1.3 * 0.04)
+    assert v.body_mass[tm.drone_body] == pytest.approx(0.9 * 0.028)
+    assert v.body_inertia[tm.drone_body][1] == pytest.approx(1.5 * 0.001)
+    np.testing.assert_allclose(v.body_ipos[tm.load_body], [0, 0, -0.24])
+    sites = v.actuator_trnid[tm.ctrl_ids, 0]
+    np.testing.assert_allclose(v.site_pos[sites, 0], [-0.04, 0.04])
+    load_geom = v.geom("load").id
+    np.testing.assert_allclose(v.geom_pos[load_geom], [0, 0, -0.24])
+
+
+def test_heavier_load_makes_hover_sink(nominal):
+    v = make_variant(Mismatch(load_mass=1.3))
+    d = mujoco.MjData(v)
+    tm = TwinMap(v)
+    x, u = hover()
+    tm.set_state(d, x)
+    tm.set_input(d, u)
+    mujoco.mj_forward(v, d)
+    expected = u[0] / (0.028 + 0.052) - 9.81
+    assert tm.accelerations(d)[1] == pytest.approx(expected, rel=1e-9)
+
+
+def test_wind_pushes_downwind_and_drag_opposes_motion():
+    v = make_variant(Mismatch(air_density=AIR_DENSITY, wind=3.0))
+    tm = TwinMap(v)
+    d = mujoco.MjData(v)
+    x, u = hover()
+    tm.set_state(d, x)
+    tm.set_input(d, u)
+    mujoco.mj_forward(v, d)
+    assert tm.accelerations(d)[0] > 0.01  # pushed along +x
+    still = make_variant(Mismatch(air_density=AIR_DENSITY))
+    d2 = mujoco.MjData(still)
+    tm.set_state(d2, np.r_[x[:4], 2.0, 0, 0, 0])
+    tm.set_input(d2, u)
+    mujoco.mj_forward(still, d2)
+    assert tm.accelerations(d2)[0] < -0.01  # moving +x through still air decelerates
+
+
+def test_gusts_vary_and_are_seeded():
+    g = Mismatch(air_density=AIR_DENSITY, wind=1.0, gust=2.0, seed=3)
+    w = np.array([g.wind_at(t)[0] for t in np.linspace(0, 20, 400)])
+    assert np.ptp(w) > 1.0 and np.max(np.abs(w - 1.0)) <= 2.0 + 1e-12
+    assert (
+        g.wind_at(1.7)[0] == Mismatch(air_density=1.2, wind=1.0, gust=2.0, seed=3).wind_at(1.7)[0]
+    )
+    assert g.wind_at(1.7)[0] != g.replace(seed=4).wind_at(1.7)[0]
+
+
+def test_actuator_lag_filters_thrust():
+    v = make_variant(Mismatch(actuator_lag=0.05))
+    assert v.na == 2
+    np.testing.assert_allclose(v.actuator_dynprm[:, 0], 0.05)
+    d = mujoco.MjData(v)
+    tm = TwinMap(v)
+    tm.set_input(d, [1.0, 0.0])
+    mujoco.mj_step(v, d)
+    assert 0 < d.act[0] < 0.5 * 0.2  # thrust still far below the commanded 0.5 N per rotor
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"load_mass": 0.0}, "scale factor"),
+        ({"wind": 2.0}, "air_density > 0"),
+        ({"actuator_lag": -1.0}, ">= 0"),
+        ({"link_length": float("nan")}, "finite"),
+        ({"gust_period": 0.0}, "positive"),
+        ({"seed": 1.5}, "integer"),
+    ],
+)
+def test_mismatch_validation(kwargs, match):
+    with pytest.raises(InputError, match=match):
+        Mismatch(**kwargs)
