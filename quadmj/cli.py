@@ -34,6 +34,120 @@ def _cmd_check_model(args: argparse.Namespace) -> int:
     return EXIT_OK if result.passed else EXIT_FAILED
 
 
+def _task_from_args(args: argparse.Namespace):
+    """The task named by --task with --config, --set and the shortcut flags applied."""
+    from quadmj.tasks import get_task, load_overrides
+
+    overrides: dict = {}
+    if getattr(args, "config", None):
+        overrides.update(load_overrides(args.config))
+    for item in getattr(args, "set", None) or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            from quadmj.errors import InputError
+
+            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
+        overrides[key.strip()] = value.strip()
+    for flag, key in (
+        ("dt", "dt"),
+        ("method", "newton.method"),
+        ("armijo", "armijo"),
+        ("guess", "guess"),
+        ("velocity", "velocity"),
+        ("duration", "duration"),
+    ):
+        value = getattr(args, flag, None)
+        if value is not None:
+            overrides[key] = value
+    return get_task(args.task, overrides)
+
+
+def _show_progress(args: argparse.Namespace) -> bool:
+    return not args.quiet and not args.json and sys.stderr.isatty()
+
+
+def _print_table(rows: list[tuple[str, str]]) -> None:
+    width = max(len(k) for k, _ in rows)
+    for key, value in rows:
+        print(f"  {key:<{width}}  {value}")
+
+
+def _cmd_optimize(args: argparse.Namespace) -> int:
+    from quadmj.runs import optimize
+
+    task = _task_from_args(args)
+    run = optimize(task, args.out, plots=not args.no_plots, progress=_show_progress(args))
+    res = run.result
+    if args.json:
+        print(json.dumps(_jsonable(run.summary()), indent=2))
+    elif not args.quiet:
+        print(
+            f"task {task.name} ({task.reference}, TT = {task.TT}, dt = {task.dt} s): "
+            f"{res.status.value}"
+        )
+        _print_table(
+            [
+                ("cost", f"{res.cost:.10g}"),
+                ("iterations", str(res.iterations)),
+                ("solve time", f"{res.solve_time_s * 1e3:.1f} ms"),
+                ("method", f"{task.newton.method}, Armijo c = {task.newton.armijo_c:g}"),
+                ("message", res.message),
+            ]
+        )
+        print("files:")
+        _print_table([(k, str(v)) for k, v in run.files.items()])
+    return EXIT_OK if res.converged else EXIT_FAILED
+
+
+def _jsonable(data):
+    from quadmj.io import to_jsonable
+
+    return to_jsonable(data)
+
+
+#: The registered tasks (quadmj.tasks.TASKS), spelled out so that --help imports nothing.
+TASK_NAMES = ("1", "2", "doubles")
+
+
+def _add_task_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--task",
+        required=True,
+        metavar="TASK",
+        help="task: 1 (step), 2 (smooth) or doubles (double S)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a task setting, e.g. dt=0.005, Q=20,45,5,5,4,5,20,4, "
+        "newton.rtol=1e-12, params.m=0.05 (repeatable)",
+    )
+    p.add_argument("--config", metavar="FILE.toml", help="overrides from a TOML file")
+    p.add_argument("--dt", type=float, help="time step [s] (default 0.01)")
+    p.add_argument("--duration", type=float, help="horizon [s] (default 10 for task 1, else 30)")
+    p.add_argument(
+        "--method",
+        choices=("regularized", "exact"),
+        help="Newton Hessian: the report's regularized one (default) or exact",
+    )
+    p.add_argument(
+        "--armijo",
+        choices=("conventional", "report"),
+        help="Armijo constant: conventional c = 1e-4 (default) or the report's 0.5",
+    )
+    p.add_argument(
+        "--guess",
+        choices=("hover", "quasistatic"),
+        help="initial guess (default hover at the first equilibrium)",
+    )
+    p.add_argument(
+        "--velocity",
+        choices=("report", "consistent"),
+        help="velocity references: zero as in the report (default) or consistent",
+    )
+
+
 def _build_parser() -> argparse.ArgumentParser:
     from quadmj import __version__
 
@@ -70,6 +184,29 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=_cmd_check_model)
+
+    p = sub.add_parser(
+        "optimize",
+        help="compute an optimal trajectory (regularized Newton method)",
+        description=(
+            "Solve task 1 (step), 2 (smooth) or doubles (double S) with the report's Newton "
+            "method and write trajectory.npz, summary.json and the plots to --out. "
+            "Exit code 1 when Newton does not converge."
+        ),
+        epilog=(
+            "examples:\n"
+            "  quadmj optimize --task 2\n"
+            "  quadmj optimize --task 1 --method exact --out runs/step-exact\n"
+            "  quadmj optimize --task doubles --armijo report --set newton.rtol=1e-12\n"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _add_task_options(p)
+    p.add_argument("--out", metavar="DIR", help="output folder (default runs/optimize-task<TASK>)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+    p.set_defaults(func=_cmd_optimize)
     return parser
 
 
@@ -92,6 +229,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     from quadmj.errors import InputError
 
+    if getattr(args, "out", "unset") is None and args.command == "optimize":
+        args.out = f"runs/optimize-task{args.task}"
     try:
         return args.func(args)
     except (InputError, FileNotFoundError) as exc:

@@ -1,0 +1,140 @@
+"""Discrete-time models as the trajectory solvers see them.
+
+A model x[t+1] = F(x[t], u[t]) offers, for a trajectory X: [T+1, n], U: [T, m]:
+
+  rollout(x0, U)                   -> X [T+1, n]       open loop
+  closed_loop(X, U, K, sigma, g)   -> X+, U+           u+ = u + g sigma + K (x+ - x) (report 3.9)
+  linearize(X, U)                  -> A [T, n, n], B [T, n, m]
+  second_order(X, U, lam)          -> Hxx [T, n, n], Huu [T, m, m], Hux [T, m, n]
+                                      = sum_i lam[t+1, i] d^2 F_i / d(x, u)^2 at stage t
+
+``EulerQuadrotor`` is the report's model (explicit Euler of f, compiled kernels);
+``LinearModel`` is an affine model F = A x + B u + c, used to test the solvers against
+closed-form LQ answers.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from quadmj import model as qm
+from quadmj.errors import InputError
+from quadmj.params import Params
+
+__all__ = ["EulerQuadrotor", "LinearModel"]
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+@_jit
+def _quad_closed_loop_into(X, U, K, sigma, gamma, p, dt, Xn, Un):
+    T, n, m = U.shape[0], X.shape[1], U.shape[1]
+    Xn[0] = X[0]
+    for t in range(T):
+        for i in range(m):
+            acc = U[t, i] + gamma * sigma[t, i]
+            for j in range(n):
+                acc += K[t, i, j] * (Xn[t, j] - X[t, j])
+            Un[t, i] = acc
+        qm.step_into(Xn[t], Un[t], p, dt, Xn[t + 1])
+
+
+@_jit
+def _quad_second_order_into(X, U, p, dt, lam, Hxx, Huu, Hux):
+    H = np.empty((10, 10))
+    for t in range(U.shape[0]):
+        qm.hessian_contract_into(X[t], U[t], p, lam[t + 1], H)
+        for i in range(8):
+            for j in range(8):
+                Hxx[t, i, j] = dt * H[i, j]
+        for i in range(2):
+            for j in range(2):
+                Huu[t, i, j] = dt * H[8 + i, 8 + j]
+            for j in range(8):
+                Hux[t, i, j] = dt * H[8 + i, j]
+
+
+class EulerQuadrotor:
+    """The report's discrete model x[t+1] = x[t] + dt f(x[t], u[t]) (n = 8, m = 2)."""
+
+    nx = qm.NX
+    nu = qm.NU
+
+    def __init__(self, params: Params | None = None, *, dt: float) -> None:
+        self.params = params or Params()
+        self.dt = qm.check_dt(dt)
+        self._p = self.params.as_array()
+
+    def __repr__(self) -> str:
+        return f"EulerQuadrotor(dt={self.dt}, params={self.params})"
+
+    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        X = np.empty((len(U) + 1, self.nx))
+        qm.rollout_into(
+            np.ascontiguousarray(x0, float), np.ascontiguousarray(U, float), self._p, self.dt, X
+        )
+        return X
+
+    def closed_loop(self, X, U, K, sigma, gamma: float):
+        Xn = np.empty_like(X)
+        Un = np.empty_like(U)
+        _quad_closed_loop_into(X, U, K, sigma, float(gamma), self._p, self.dt, Xn, Un)
+        return Xn, Un
+
+    def linearize(self, X, U):
+        T = len(U)
+        A = np.empty((T, self.nx, self.nx))
+        B = np.empty((T, self.nx, self.nu))
+        qm.jacobians_batch(X, U, self._p, self.dt, A, B)
+        return A, B
+
+    def second_order(self, X, U, lam):
+        T = len(U)
+        Hxx = np.empty((T, self.nx, self.nx))
+        Huu = np.empty((T, self.nu, self.nu))
+        Hux = np.empty((T, self.nu, self.nx))
+        _quad_second_order_into(X, U, self._p, self.dt, lam, Hxx, Huu, Hux)
+        return Hxx, Huu, Hux
+
+
+class LinearModel:
+    """Affine model x[t+1] = A x[t] + B u[t] + c (time-invariant A: [n, n], B: [n, m])."""
+
+    def __init__(self, A, B, c=None, *, dt: float = 1.0) -> None:
+        self.A = np.ascontiguousarray(A, dtype=np.float64)
+        self.B = np.ascontiguousarray(B, dtype=np.float64)
+        n = self.A.shape[0]
+        if self.A.shape != (n, n) or self.B.ndim != 2 or self.B.shape[0] != n:
+            raise InputError(f"A must be [n, n] and B [n, m], got {self.A.shape}, {self.B.shape}")
+        self.c = np.zeros(n) if c is None else np.asarray(c, dtype=np.float64)
+        self.nx, self.nu = n, self.B.shape[1]
+        self.dt = float(dt)
+
+    def rollout(self, x0, U):
+        X = np.empty((len(U) + 1, self.nx))
+        X[0] = x0
+        for t in range(len(U)):
+            X[t + 1] = self.A @ X[t] + self.B @ U[t] + self.c
+        return X
+
+    def closed_loop(self, X, U, K, sigma, gamma: float):
+        Xn = np.empty_like(X)
+        Un = np.empty_like(U)
+        Xn[0] = X[0]
+        for t in range(len(U)):
+            Un[t] = U[t] + gamma * sigma[t] + K[t] @ (Xn[t] - X[t])
+            Xn[t + 1] = self.A @ Xn[t] + self.B @ Un[t] + self.c
+        return Xn, Un
+
+    def linearize(self, X, U):
+        T = len(U)
+        return np.repeat(self.A[None], T, 0), np.repeat(self.B[None], T, 0)
+
+    def second_order(self, X, U, lam):
+        T = len(U)
+        return (
+            np.zeros((T, self.nx, self.nx)),
+            np.zeros((T, self.nu, self.nu)),
+            np.zeros((T, self.nu, self.nx)),
+        )

@@ -1,0 +1,422 @@
+"""Optimal trajectory generation: the regularized Newton method of the report (chapter 3).
+
+Problem (report 3.1), with the sample convention of ``quadmj.cost``:
+
+  min_{X, U} J(X, U)   s.t.  x[t+1] = F(x[t], u[t]), t = 0..TT-2,   x[0] = x0.
+
+Iteration k, at a feasible trajectory (X, U):
+
+1. Linearize: A_t = dF/dx, B_t = dF/du; gradients q_t, r_t, qT of J (``TrackingCost``).
+2. Co-states lam_{TT-1} = qT, lam_t = q_t + A_t' lam_{t+1}; the reduced gradient of J
+   with respect to u_t is r_t + B_t' lam_{t+1} (report 3.3).
+3. Descent direction (report 3.3-3.8): the affine LQ problem with the cost's Hessians
+   Q, R, QT (regularized Newton: the dynamics' second derivatives are dropped, 3.2-3.4), or,
+   with ``method="exact"``, Q_t = Q + tau sum_i lam_{t+1,i} d^2F_i/dx^2 (likewise R_t,
+   S_t; report 3.2-3.4) with tau = 1, halved while the LQ problem is not convex (some
+   H_t not positive definite; tau = 0 is the regularized method), so that it stays
+   solvable and its solution is a descent direction. The Riccati pass
+   (``quadmj.lqr``) gives K_t, sigma_t and the direction (dX, dU).
+4. Directional derivative dJ = sum q' dx + r' du + qT' dx_T (< 0 for a descent direction).
+5. Armijo backtracking on the closed-loop update (report 3.4-3.5):
+     u+_t = u_t + gamma sigma_t + K_t (x+_t - x_t),   x+_{t+1} = F(x+_t, u+_t),
+   accept the first gamma = gamma0 beta^i with J(gamma) <= J + c gamma dJ and J finite.
+
+Stopping (scale-free): -dJ <= rtol * J, i.e. the decrease the quadratic model predicts for
+a full step (-dJ / 2) is a negligible fraction of the cost. The report's own test
+(sum |du|^2 <= 1e-8) depends on the scale of the inputs; it is not used.
+
+Armijo constant: ``armijo_c = 1e-4`` (conventional) by default. The report's c = 0.5 is
+available (``NewtonOptions.report()``): a full Newton step sits exactly on that line for a
+quadratic model, so it is often rejected and convergence becomes linear (x0.09/iteration).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from quadmj import lqr
+from quadmj.cost import TrackingCost
+from quadmj.errors import InputError
+
+__all__ = [
+    "IterationLog",
+    "NewtonOptions",
+    "NewtonResult",
+    "Status",
+    "quasi_static_guess",
+    "solve",
+]
+
+
+class Status(enum.Enum):
+    """Why the Newton iteration stopped."""
+
+    CONVERGED = "converged"
+    MAX_ITERATIONS = "max_iterations"
+    LINE_SEARCH_FAILED = "line_search_failed"
+    DIVERGED = "diverged"
+
+    @property
+    def ok(self) -> bool:
+        return self is Status.CONVERGED
+
+
+METHODS = ("regularized", "exact")
+
+
+@dataclasses.dataclass(frozen=True)
+class NewtonOptions:
+    """Settings of ``solve`` (keyword-only, validated).
+
+    max_iterations: Newton steps at most. rtol: stop when -dJ <= rtol * J.
+    armijo_c, armijo_beta, gamma0, max_trials: Armijo rule J(g) <= J + c g dJ with
+      g = gamma0 beta^i, i < max_trials.
+    method: "regularized" (the report) or "exact" (with the dynamics' curvature).
+    store_iterates: iterations whose trajectories are kept (0 = initial guess), or "all".
+    armijo_samples: step sizes at which J(g) is sampled for the first and last Armijo
+      plots (0 = none).
+    """
+
+    max_iterations: int = 100
+    rtol: float = 1e-10
+    armijo_c: float = 1e-4
+    armijo_beta: float = 0.7
+    gamma0: float = 1.0
+    max_trials: int = 20
+    method: str = "regularized"
+    store_iterates: tuple[int, ...] | str = ()
+    armijo_samples: int = 0
+
+    def __post_init__(self) -> None:
+        def check(name, ok, want):
+            if not ok:
+                raise InputError(
+                    f"NewtonOptions.{name} must be {want}, got {getattr(self, name)!r}"
+                )
+
+        check(
+            "max_iterations",
+            _is_int(self.max_iterations) and self.max_iterations >= 0,
+            "an int >= 0",
+        )
+        check("rtol", _is_num(self.rtol) and self.rtol >= 0, "a number >= 0")
+        check("armijo_c", _is_num(self.armijo_c) and 0 < self.armijo_c < 1, "in (0, 1)")
+        check("armijo_beta", _is_num(self.armijo_beta) and 0 < self.armijo_beta < 1, "in (0, 1)")
+        check("gamma0", _is_num(self.gamma0) and self.gamma0 > 0, "positive")
+        check("max_trials", _is_int(self.max_trials) and self.max_trials >= 1, "an int >= 1")
+        check("method", self.method in METHODS, f"one of {METHODS}")
+        check(
+            "armijo_samples",
+            _is_int(self.armijo_samples) and self.armijo_samples >= 0,
+            "an int >= 0",
+        )
+        if self.store_iterates != "all":
+            try:
+                its = tuple(int(i) for i in self.store_iterates)
+            except (TypeError, ValueError):
+                its = None
+            check(
+                "store_iterates",
+                its is not None and all(i >= 0 for i in its),
+                "'all' or a tuple of iteration numbers >= 0",
+            )
+            object.__setattr__(self, "store_iterates", its)
+
+    @classmethod
+    def report(cls, **changes) -> NewtonOptions:
+        """The report's line search: gamma0 = 1, c = 0.5, beta = 0.7, 20 trials."""
+        return cls(
+            **{"armijo_c": 0.5, "armijo_beta": 0.7, "gamma0": 1.0, "max_trials": 20, **changes}
+        )
+
+    def replace(self, **changes) -> NewtonOptions:
+        return dataclasses.replace(self, **changes)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
+
+
+@dataclasses.dataclass(frozen=True)
+class IterationLog:
+    """One Newton iteration k (the step from iterate k to k+1).
+
+    cost: J at iterate k. grad_norm: ||dJ/dU|| (reduced gradient). dJ: directional
+    derivative along the direction (< 0). du_norm: ||dU|| (the report's descent measure).
+    step: accepted gamma (0 if none). trials: (gamma, J(gamma)) of every Armijo trial.
+    curvature: weight tau of the dynamics' curvature in the Hessian (1 = exact Newton,
+      0 = the regularized method). time_s: wall time of the iteration.
+    """
+
+    k: int
+    cost: float
+    grad_norm: float
+    dJ: float
+    du_norm: float
+    step: float
+    trials: tuple[tuple[float, float], ...]
+    curvature: float
+    time_s: float
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmijoProfile:
+    """J along the closed-loop update at iteration k: J(gammas) with the Armijo line
+    J + c gamma dJ and the tangent J + gamma dJ (for the report's Armijo plots)."""
+
+    k: int
+    cost: float
+    dJ: float
+    c: float
+    gammas: np.ndarray
+    costs: np.ndarray
+    accepted: float
+
+
+@dataclasses.dataclass(frozen=True)
+class NewtonResult:
+    """Outcome of ``solve``. x: [TT, n], u: [TT-1, m], the newest iterate (also on failure).
+
+    K: [TT-1, m, n] the feedback gains of the last direction computed (from the final
+    iterate when converged). iterates: {k: (X, U)} for the stored iterations.
+    """
+
+    x: np.ndarray
+    u: np.ndarray
+    cost: float
+    status: Status
+    message: str
+    iterations: int
+    log: tuple[IterationLog, ...]
+    iterates: dict[int, tuple[np.ndarray, np.ndarray]]
+    armijo_profiles: tuple[ArmijoProfile, ...]
+    K: np.ndarray | None
+    solve_time_s: float
+    options: NewtonOptions
+
+    @property
+    def converged(self) -> bool:
+        return self.status is Status.CONVERGED
+
+    @property
+    def cost_history(self) -> np.ndarray:
+        """J at iterates 0..iterations (the last entry is the returned cost)."""
+        return np.array([it.cost for it in self.log if it.step > 0] + [self.cost])
+
+
+def solve(
+    model,
+    cost: TrackingCost,
+    x0,
+    U0,
+    options: NewtonOptions | None = None,
+    *,
+    callback: Callable[[IterationLog], None] | None = None,
+) -> NewtonResult:
+    """Run the Newton method from the input sequence U0: [TT-1, m] and initial state x0.
+
+    ``model`` is a discrete model (``quadmj.discrete``), ``cost`` the tracking cost; the
+    initial trajectory is the open-loop rollout of U0 from x0. ``callback`` receives each
+    ``IterationLog`` (for progress bars).
+    """
+    opts = options or NewtonOptions()
+    t_start = time.perf_counter()
+    n, m, TT = model.nx, model.nu, cost.TT
+    x0 = np.ascontiguousarray(x0, dtype=np.float64)
+    U = np.ascontiguousarray(U0, dtype=np.float64)
+    if x0.shape != (n,) or U.shape != (TT - 1, m):
+        raise InputError(f"x0 must be [{n}] and U0 [{TT - 1}, {m}], got {x0.shape}, {U.shape}")
+    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(U))):
+        raise InputError("x0 and U0 must be finite")
+    if cost.x_ref.shape[1] != n or cost.u_ref.shape[1] != m:
+        raise InputError(
+            f"the cost is for n={cost.x_ref.shape[1]}, m={cost.u_ref.shape[1]} "
+            f"but the model has n={n}, m={m}"
+        )
+
+    X = model.rollout(x0, U)
+    J = cost.value(X, U)
+    store_all = opts.store_iterates == "all"
+    iterates = {0: (X, U)} if store_all or 0 in opts.store_iterates else {}
+    log: list[IterationLog] = []
+    profiles: list[ArmijoProfile] = []
+    # (k, X, U, K, sigma, J, dJ, gamma) of the first and newest steps, for Armijo plots
+    first_step = last_step = None
+
+    # Buffers reused across iterations.
+    T = TT - 1
+    K = np.empty((T, m, n))
+    sigma = np.empty((T, m))
+    P = np.empty((T + 1, n, n))
+    p = np.empty((T + 1, n))
+    lam = np.empty((T + 1, n))
+    dX = np.empty((T + 1, n))
+    dU = np.empty((T, m))
+    zero_dx = np.zeros(n)
+    Q1, R1, S1 = cost.Q[None], cost.R[None], np.zeros((1, m, n))
+    tau = 1.0  # weight of the dynamics' curvature (exact method)
+
+    def finish(status: Status, message: str, iterations: int, gains) -> NewtonResult:
+        elapsed = time.perf_counter() - t_start  # the Armijo plots' samples are not timed
+        if first_step is not None:
+            profiles.append(_armijo_profile(model, cost, first_step, opts))
+            if last_step[0] != first_step[0]:
+                profiles.append(_armijo_profile(model, cost, last_step, opts))
+        return NewtonResult(
+            x=X,
+            u=U,
+            cost=J,
+            status=status,
+            message=message,
+            iterations=iterations,
+            log=tuple(log),
+            iterates=iterates,
+            armijo_profiles=tuple(profiles),
+            K=gains,
+            solve_time_s=elapsed,
+            options=opts,
+        )
+
+    if not np.isfinite(J) or not np.all(np.isfinite(X)):
+        return finish(Status.DIVERGED, "the initial rollout is not finite", 0, None)
+    for k in range(opts.max_iterations + 1):
+        t_it = time.perf_counter()
+        A, B = model.linearize(X, U)
+        q, r, qT = cost.gradients(X, U)
+        lqr.costates_into(A, q, qT, lam)
+        with np.errstate(over="ignore", invalid="ignore"):
+            # The open-loop gradient grows like the unstable Euler-discretized pendulum
+            # modes over the horizon (it overflows beyond ~10^5 steps); only logged.
+            grad_norm = float(np.linalg.norm(r + np.einsum("tij,ti->tj", B, lam[1:])))
+        if opts.method == "exact":
+            # Newton's Hessian is the cost's plus tau times the dynamics' curvature; tau = 1
+            # is exact Newton. Where the LQ problem is not convex (some H_t not positive
+            # definite), tau is halved until it is (tau = 0 is the regularized method).
+            Hxx, Huu, Hux = model.second_order(X, U, lam)
+            tau = 1.0
+            while True:
+                Qs, Rs, Ss = Q1 + tau * Hxx, R1 + tau * Huu, tau * Hux
+                failed = lqr.riccati_into(A, B, Qs, Rs, Ss, q, r, cost.QT, qT, K, sigma, P, p)
+                if failed < 0:
+                    break
+                if tau == 0.0:
+                    return finish(
+                        Status.DIVERGED,
+                        f"Riccati pass failed at stage {failed} (H not positive definite)",
+                        k,
+                        None,
+                    )
+                tau = 0.0 if tau < 1.0 / 64 else 0.5 * tau
+        else:
+            failed = lqr.riccati_into(A, B, Q1, R1, S1, q, r, cost.QT, qT, K, sigma, P, p)
+            if failed >= 0:
+                return finish(
+                    Status.DIVERGED,
+                    f"Riccati pass failed at stage {failed} (H not positive definite)",
+                    k,
+                    None,
+                )
+        lqr.forward_into(A, B, K, sigma, zero_dx, dX, dU)
+        dJ = float(np.sum(q * dX[:-1]) + np.sum(r * dU) + qT @ dX[-1])
+        du_norm = float(np.linalg.norm(dU))
+        if not (np.isfinite(dJ) and np.all(np.isfinite(K))):
+            return finish(
+                Status.DIVERGED, f"non-finite descent direction at iteration {k}", k, None
+            )
+        if -dJ <= opts.rtol * J:
+            log.append(
+                IterationLog(k, J, grad_norm, dJ, du_norm, 0.0, (), tau, time.perf_counter() - t_it)
+            )
+            if callback:
+                callback(log[-1])
+            return finish(
+                Status.CONVERGED,
+                f"converged: -dJ = {-dJ:.3g} <= rtol * J after {k} iterations",
+                k,
+                K.copy(),
+            )
+        if k == opts.max_iterations:
+            log.append(
+                IterationLog(k, J, grad_norm, dJ, du_norm, 0.0, (), tau, time.perf_counter() - t_it)
+            )
+            if callback:
+                callback(log[-1])
+            return finish(
+                Status.MAX_ITERATIONS,
+                f"not converged in {k} iterations (-dJ / J = {-dJ / J:.3g} > rtol = {opts.rtol:g})",
+                k,
+                K.copy(),
+            )
+        # Armijo backtracking on the closed-loop update.
+        gamma, trials, accepted = opts.gamma0, [], None
+        for _ in range(opts.max_trials):
+            Xn, Un = model.closed_loop(X, U, K, sigma, gamma)
+            Jn = cost.value(Xn, Un)
+            trials.append((gamma, Jn))
+            if np.isfinite(Jn) and Jn <= J + opts.armijo_c * gamma * dJ:
+                accepted = gamma
+                break
+            gamma *= opts.armijo_beta
+        log.append(
+            IterationLog(
+                k,
+                J,
+                grad_norm,
+                dJ,
+                du_norm,
+                accepted or 0.0,
+                tuple(trials),
+                tau,
+                time.perf_counter() - t_it,
+            )
+        )
+        if callback:
+            callback(log[-1])
+        if accepted is None:
+            return finish(
+                Status.LINE_SEARCH_FAILED,
+                f"no sufficient decrease in "
+                f"{opts.max_trials} Armijo trials at iteration {k} (dJ = {dJ:.3g})",
+                k,
+                K.copy(),
+            )
+        if opts.armijo_samples:
+            last_step = (k, X, U, K.copy(), sigma.copy(), J, dJ, accepted)
+            first_step = first_step or last_step
+        X, U, J = Xn, Un, Jn
+        if store_all or (k + 1) in opts.store_iterates:
+            iterates[k + 1] = (X, U)
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _armijo_profile(model, cost, step, opts: NewtonOptions) -> ArmijoProfile:
+    k, X, U, K, sigma, J, dJ, accepted = step
+    gammas = np.linspace(0.0, opts.gamma0, opts.armijo_samples)
+    costs = np.array([cost.value(*model.closed_loop(X, U, K, sigma, g)) for g in gammas])
+    return ArmijoProfile(k, J, dJ, opts.armijo_c, gammas, costs, accepted)
+
+
+def quasi_static_guess(model, x_ref, u_ref, x0, *, Q, R):
+    """The assignment's initial guess: the quasi-static path (hover at every reference
+    position, inputs u_ref) tracked in closed loop by the LQR designed at the first
+    equilibrium. Returns (X [TT, n], U [TT-1, m]), a feasible trajectory from x0."""
+    x_ref = np.asarray(x_ref, dtype=float)
+    u_ref = np.asarray(u_ref, dtype=float)
+    Xqs = np.zeros_like(x_ref)
+    Xqs[:, :2] = x_ref[:, :2]  # hover at the reference position: angles and rates zero
+    A, B = model.linearize(Xqs[:1], u_ref[:1])
+    gains = lqr.riccati(np.repeat(A, 400, 0), np.repeat(B, 400, 0), Q, R, Q)
+    K = np.ascontiguousarray(np.repeat(gains.K[:1], len(u_ref), 0))
+    sigma = np.zeros_like(u_ref)
+    Xqs[0] = x0
+    X, U = model.closed_loop(Xqs, u_ref, K, sigma, 0.0)
+    return X, U

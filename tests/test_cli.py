@@ -1,0 +1,104 @@
+"""The CLI in-process: the optimize command's files and every exit code."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from quadmj.cli import main
+
+NPZ_KEYS = {"t", "x", "u", "x_ref", "u_ref", "x0", "dt", "Q", "R", "QT", "cost", "cost_history"}
+
+
+def test_optimize_writes_documented_files(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(["optimize", "--task", "2", "--duration", "3", "--out", str(out), "--quiet"])
+    assert code == 0
+    with np.load(out / "trajectory.npz") as z:
+        assert NPZ_KEYS <= set(z.files)
+        TT = 300
+        assert z["x"].shape == (TT, 8) and z["u"].shape == (TT - 1, 2)
+        assert z["x_ref"].shape == (TT, 8) and z["u_ref"].shape == (TT - 1, 2)
+        assert z["Q"].shape == (8, 8) and float(z["dt"]) == 0.01
+        assert z["cost_history"][-1] == pytest.approx(float(z["cost"]))
+    summary = json.loads((out / "summary.json").read_text())
+    assert {"task", "cost", "iterations", "status", "solve_time_s"} <= set(summary)
+    assert summary["status"] == "converged" and summary["task"] == "2"
+    for png in ("trajectory", "iterations", "armijo", "convergence"):
+        assert (out / f"{png}.png").stat().st_size > 10_000
+    assert not list(out.glob(".*partial*"))  # no temporary files left behind
+
+
+def test_optimize_json_and_exit_code_1_when_not_converged(tmp_path, capsys):
+    args = [
+        "optimize",
+        "--task",
+        "1",
+        "--duration",
+        "2",
+        "--no-plots",
+        "--json",
+        "--out",
+        str(tmp_path),
+        "--set",
+        "newton.max_iterations=1",
+    ]
+    assert main(args) == 1
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["status"] == "max_iterations" and summary["iterations"] == 1
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["optimize", "--task", "9"], "unknown task '9'"),
+        (["optimize", "--task", "2", "--dt", "-0.01"], "dt must be a positive"),
+        (["optimize", "--task", "2", "--set", "dt"], "--set expects KEY=VALUE"),
+        (["optimize", "--task", "2", "--set", "Q=1,2"], "Q must be 8 finite numbers"),
+        (["optimize", "--task", "2", "--config", "/nonexistent.toml"], "config file not found"),
+        (["optimize", "--task", "2", "--method", "magic"], "invalid choice"),
+        (["optimize"], "the following arguments are required: --task"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_bad_usage_exits_2_with_one_line(argv, message, capsys, tmp_path):
+    if "--out" not in argv and argv[0] == "optimize":
+        argv = [*argv, "--out", str(tmp_path)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_help_is_fast_and_lists_the_commands():
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadmj.cli", "--help"], capture_output=True, text=True, check=True
+    )
+    elapsed = time.perf_counter() - t0
+    for command in ("check-model", "optimize"):
+        assert command in proc.stdout
+    # the parser imports neither numba nor mujoco (the floor is 0.5 s; allow CI noise)
+    code = (
+        "import sys, quadmj.cli as c; c._build_parser(); "
+        "print(sorted(m for m in ('numba', 'mujoco', 'matplotlib', 'scipy') if m in sys.modules))"
+    )
+    mods = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert mods.stdout.strip() == "[]"
+    assert elapsed < 2.0
+
+
+def test_installed_package_finds_its_model(tmp_path):
+    """From outside the checkout, quadmj (installed or editable) locates the shipped MJCF."""
+    code = (
+        "from quadmj.twin import default_model_path, load_model; "
+        "p = default_model_path(); load_model(); print(p)"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
+    )
+    assert proc.stdout.strip().endswith("quadrotor_load.xml")
