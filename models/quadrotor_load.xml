@@ -18,7 +18,7 @@
 <mujoco model="quadrotor_load">
   <compiler angle="radian" autolimits="true"/>
 
-  <option timestep="0.002" integrator="RK4" gravity="0 0 -9.81">
+  <option timestep="0.005" integrator="RK4" gravity="0 0 -9.81">
     <flag contact="disable"/>
   </option>
 
@@ -48,7 +48,7 @@
            diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1"/>
     <geom name="floor" type="plane" pos="1 0 -0.6" size="6 3 0.05" material="floor"/>
     <!-- Fixed camera that frames the report's flights, (0, 0) -> (2, 1) with the load below. -->
-    <camera name="side" pos="1.0 -3.6 0.35" xyaxes="1 0 0 0 0.05 1" fovy="45"/>
+    <camera name="side" pos="1.0 -3.1 0.05" xyaxes="1 0 0 0 -0.09 1" fovy="35"/>
 
     <body name="drone" pos="0 0 0">
       <joint name="xp" type="slide" axis="1 0 0"/>

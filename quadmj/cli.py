@@ -99,6 +99,156 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     return EXIT_OK if res.converged else EXIT_FAILED
 
 
+def _parse_mismatch(text: str | None):
+    from quadmj.errors import InputError
+    from quadmj.variants import Mismatch
+
+    if not text:
+        return Mismatch()
+    fields = {}
+    for part in text.replace(";", ",").split(","):
+        if not part.strip():
+            continue
+        key, sep, value = part.partition("=")
+        if not sep:
+            raise InputError(f"--mismatch expects NAME=VALUE[,NAME=VALUE...], got {text!r}")
+        key = key.strip()
+        if key not in Mismatch.__dataclass_fields__:
+            raise InputError(
+                f"unknown mismatch {key!r}; valid: {', '.join(Mismatch.__dataclass_fields__)}"
+            )
+        try:
+            fields[key] = int(value) if key == "seed" else float(value)
+        except ValueError:
+            raise InputError(f"--mismatch {key} must be a number, got {value!r}") from None
+    return Mismatch(**fields)
+
+
+def _track_settings(args: argparse.Namespace):
+    from quadmj.mpc import MPCSettings
+    from quadmj.runs import DEFAULT_ICS, TrackSettings
+    from quadmj.sim import Scenario
+
+    scenario = Scenario(
+        perturb=args.perturb if args.perturb is not None else {"alpha": 0.3, "theta": 0.25},
+        mismatch=_parse_mismatch(args.mismatch),
+        noise_std=args.noise,
+        seed=args.seed,
+    )
+    mpc = MPCSettings(horizon=args.horizon, weights=args.mpc_weights)
+    ics = () if args.no_ics else (tuple(args.ic) if args.ic else DEFAULT_ICS)
+    return TrackSettings(
+        controller=args.controller,
+        plant=args.plant,
+        model_path=args.model,
+        scenario=scenario,
+        integral=not args.no_integral,
+        terminal=args.terminal,
+        mpc=mpc,
+        ics=ics,
+        duration=args.sim_duration,
+    )
+
+
+def _video_options(args: argparse.Namespace):
+    if args.no_video:
+        return None
+    from quadmj.render import VideoOptions
+
+    width, height = args.size
+    return VideoOptions(width=width, height=height, fps=args.fps)
+
+
+def _cmd_track(args: argparse.Namespace) -> int:
+    from quadmj.runs import RunFailed, track
+
+    task = _task_from_args(args)
+    settings = _track_settings(args)
+    out = args.out or f"runs/track-task{task.name}-{settings.controller}-{settings.plant}"
+    video = _video_options(args)
+    video_path = None
+    if video is not None:
+        video_path = (
+            args.video or f"videos/task{task.name}_{settings.controller}_{settings.plant}.mp4"
+        )
+    try:
+        run = track(
+            task, settings, out, video=video, video_path=video_path, progress=_show_progress(args)
+        )
+    except RunFailed as exc:
+        print(f"quadmj track: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    summary = run.summary()
+    if args.json:
+        print(json.dumps(_jsonable(summary), indent=2))
+    elif not args.quiet:
+        m = run.metrics
+        print(
+            f"task {task.name}: {summary['controller']} on {summary['plant']} "
+            f"({summary['scenario']}): {summary['status']}"
+        )
+        rows = [
+            (
+                "optimal cost",
+                f"{run.optimization.cost:.10g} ({run.optimization.iterations} "
+                f"Newton iterations, {run.optimization.solve_time_s * 1e3:.0f} ms)",
+            ),
+            ("final position error", f"{m['final_error'] * 1e3:.3f} mm"),
+            ("max position error", f"{m['max_error'] * 1e3:.1f} mm"),
+            ("rms position error", f"{m['rms_error'] * 1e3:.2f} mm"),
+            ("error after 5 s (max)", _mm(m["max_error_after_s"]["value"])),
+            (
+                "settling (< 5 mm)",
+                "never" if m["settling_time_s"] is None else f"{m['settling_time_s']:.2f} s",
+            ),
+            (
+                "closed loop",
+                f"{run.closed_loop.wall_time_s:.2f} s wall, "
+                f"{summary['real_time_factor']:.0f}x real time",
+            ),
+        ]
+        if "solve_time_ms" in m:
+            s_ = m["solve_time_ms"]
+            rows.append(
+                (
+                    "MPC solve (OSQP)",
+                    f"p50 {s_['p50']:.3f} ms, p99 {s_['p99']:.3f} ms, "
+                    f"max {s_['max']:.2f} ms; "
+                    f"{len(m['qp_failures'])} failed QPs",
+                )
+            )
+        _print_table(rows)
+        print("files:")
+        _print_table([(k, str(v)) for k, v in run.files.items()])
+    return EXIT_OK if run.ok else EXIT_FAILED
+
+
+def _mm(value) -> str:
+    return "n/a" if value is None else f"{value * 1e3:.3f} mm"
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected WIDTHxHEIGHT, e.g. 640x480, got {text!r}"
+        ) from None
+    if w < 16 or h < 16:
+        raise argparse.ArgumentTypeError(f"video size must be at least 16x16, got {text!r}")
+    return w, h
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
 def _jsonable(data):
     from quadmj.io import to_jsonable
 
@@ -207,6 +357,121 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
     p.set_defaults(func=_cmd_optimize)
+
+    p = sub.add_parser(
+        "track",
+        help="track the optimal trajectory with LQR or MPC in MuJoCo (the main job)",
+        description=(
+            "Optimize the task, design a tracking controller on the analytic model (time-"
+            "varying LQR with integral action, or OSQP MPC) and run it closed loop in the "
+            "MuJoCo twin (or on the model) from the report's perturbed start; write "
+            "closed_loop.npz, summary.json, plots and an MP4 video. Exit code 1 when the "
+            "run fails (the optimization does not converge or the closed loop diverges)."
+        ),
+        epilog=(
+            "examples:\n"
+            "  quadmj track --task 2                      # LQR in MuJoCo, video in videos/\n"
+            "  quadmj track --task 2 --controller mpc --no-video\n"
+            "  quadmj track --task 2 --mismatch load_mass=1.3 --no-integral\n"
+            "  quadmj track --task 2 --perturb theta=0.1 --plant model\n"
+            "  quadmj track --task 2 --model my_twin.xml --mismatch air_density=1.2,wind=2\n"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _add_task_options(p)
+    p.set_defaults(task="2")
+    for action in p._actions:
+        if action.dest == "task":
+            action.required = False
+            action.help += " (default 2)"
+    p.add_argument(
+        "--controller",
+        choices=("lqr", "mpc"),
+        default="lqr",
+        help="tracking controller (default lqr)",
+    )
+    p.add_argument(
+        "--plant",
+        choices=("mujoco", "model"),
+        default="mujoco",
+        help="plant: the MuJoCo twin (default) or the analytic model",
+    )
+    p.add_argument("--model", metavar="FILE.xml", help="MJCF of the MuJoCo plant")
+    p.add_argument(
+        "--perturb",
+        metavar="NAME=VALUE,...",
+        help="initial-state offsets from x*_0 (default alpha=0.3,theta=0.25; '' none)",
+    )
+    p.add_argument(
+        "--mismatch",
+        metavar="NAME=VALUE,...",
+        help="plant changes: load_mass, link_length, drone_mass, drone_inertia, "
+        "rotor_arm (scales), air_density, wind, gust, gust_period, "
+        "actuator_lag, seed",
+    )
+    p.add_argument(
+        "--noise",
+        type=float,
+        default=0.0,
+        metavar="STD",
+        help="Gaussian sensor noise std on every state (default 0)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument(
+        "--no-integral", action="store_true", help="plain TV-LQR (the report's), no integral action"
+    )
+    p.add_argument(
+        "--terminal",
+        choices=("dare", "QT"),
+        default="dare",
+        help="regulator terminal cost: infinite-horizon at the end (default) or QT",
+    )
+    p.add_argument(
+        "--horizon",
+        type=_positive_int,
+        default=20,
+        help="MPC prediction horizon in steps (default 20)",
+    )
+    p.add_argument(
+        "--mpc-weights",
+        choices=("tracking", "report"),
+        default="tracking",
+        help="MPC weights: the tracking LQR's with its cost-to-go (default) or the "
+        "report's Q = I, R = 0.5 I, QT = 10 I",
+    )
+    p.add_argument(
+        "--ic",
+        action="append",
+        metavar="NAME=VALUE,...",
+        help="extra initial condition for the error plot (repeatable)",
+    )
+    p.add_argument("--no-ics", action="store_true", help="no extra initial conditions")
+    p.add_argument(
+        "--sim-duration",
+        type=_positive_float,
+        metavar="S",
+        help="simulate only the first S seconds",
+    )
+    p.add_argument("--no-video", action="store_true", help="skip the MP4 video")
+    p.add_argument(
+        "--video",
+        metavar="FILE.mp4",
+        help="video path (default videos/task<T>_<controller>_<plant>.mp4)",
+    )
+    p.add_argument(
+        "--size", type=_size, default=(640, 480), metavar="WxH", help="video size (default 640x480)"
+    )
+    p.add_argument(
+        "--fps", type=_positive_float, default=30.0, help="video frame rate (default 30)"
+    )
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="output folder (default runs/track-task<T>-<controller>-<plant>)",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bars, no table")
+    p.set_defaults(func=_cmd_track)
     return parser
 
 

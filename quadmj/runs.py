@@ -12,6 +12,21 @@
                    and the per-iteration log
   trajectory.png, iterations.png, armijo.png, convergence.png   (``plots=True``)
 
+``track(task, settings, out_dir)`` optimizes the task, designs the tracking controller on
+the analytic model, runs it closed loop on the plant and writes
+
+  closed_loop.npz  t [N+1] s; x [N+1, 8] true states; u [N, 2] applied inputs; x_meas
+                   [N+1, 8] measured states; x_opt [N+1, 8], u_opt [N, 2] the optimal
+                   trajectory tracked; x_ref [N+1, 8], u_ref [N, 2] the desired curve;
+                   dt []; controller, plant, status (strings); ic_labels [n], ic_errors
+                   [n, N+1, 8] the errors x - x* of the extra initial conditions
+  summary.json     controller, plant, status, final_error, max_error, rms_error [m]
+                   (position error), the other metrics (``quadmj.metrics``), for MPC
+                   solve_time_ms {p50, p99, max} and OSQP iterations, the scenario, the
+                   optimization's cost and time, and every initial condition's metrics
+  tracking.png, tracking_errors.png, inputs.png   (``plots=True``)
+  the video (``video=``, see ``quadmj.render``)
+
 Every file is written atomically (``quadmj.io``).
 """
 
@@ -28,7 +43,7 @@ from quadmj.io import ensure_dir, save_json, save_npz
 from quadmj.newton import NewtonResult, solve
 from quadmj.tasks import Problem, Task
 
-__all__ = ["OptimizeRun", "optimize", "progress_bar"]
+__all__ = ["OptimizeRun", "TrackRun", "TrackSettings", "optimize", "progress_bar", "track"]
 
 
 def progress_bar(enabled: bool, **kwargs):
@@ -204,3 +219,341 @@ def write_optimize_plots(out: pathlib.Path, problem: Problem, result: NewtonResu
         out / "convergence.png", result.log, final_cost=result.cost
     )
     return files
+
+
+# -- tracking ------------------------------------------------------------------------------
+
+CONTROLLERS = ("lqr", "mpc")
+PLANTS = ("mujoco", "model")
+DEFAULT_ICS = (
+    {"theta": 0.1},
+    {"alpha": -0.3, "theta": -0.2},
+    {"xp": 0.1, "yp": -0.05, "vx": 0.3},
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackSettings:
+    """How ``track`` runs. controller: lqr | mpc. plant: mujoco | model. model_path: MJCF
+    for the MuJoCo plant (default: the shipped twin). scenario: ``quadmj.sim.Scenario``.
+    integral: integral action on the position error (Qi its weight, default that of
+    ``TrackingWeights``). terminal: "dare" or
+    "QT" (``quadmj.tracking``). mpc: ``MPCSettings``. ics: extra initial perturbations
+    run for the tracking-error plot. duration: seconds to simulate (default: the whole
+    optimal trajectory)."""
+
+    controller: str = "lqr"
+    plant: str = "mujoco"
+    model_path: str | None = None
+    scenario: Any = None
+    integral: bool = True
+    Qi: tuple[float, float] | None = None
+    terminal: str = "dare"
+    mpc: Any = None
+    ics: tuple = DEFAULT_ICS
+    duration: float | None = None
+
+    def __post_init__(self) -> None:
+        from quadmj.errors import InputError
+        from quadmj.mpc import MPCSettings
+        from quadmj.sim import Scenario, parse_perturbation
+
+        if self.controller not in CONTROLLERS:
+            raise InputError(f"controller must be one of {CONTROLLERS}, got {self.controller!r}")
+        if self.plant not in PLANTS:
+            raise InputError(f"plant must be one of {PLANTS}, got {self.plant!r}")
+        if self.plant == "model" and self.model_path is not None:
+            raise InputError("--model FILE needs the MuJoCo plant (--plant mujoco)")
+        if self.scenario is None:
+            object.__setattr__(self, "scenario", Scenario())
+        if self.mpc is None:
+            object.__setattr__(self, "mpc", MPCSettings())
+        object.__setattr__(self, "ics", tuple(parse_perturbation(ic) for ic in self.ics))
+        if self.duration is not None and not (np.isfinite(self.duration) and self.duration > 0):
+            raise InputError(f"duration must be a positive number of seconds, got {self.duration}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackRun:
+    """A tracking run: the optimization, the design, the closed loops and the files."""
+
+    task: Task
+    settings: TrackSettings
+    optimization: NewtonResult
+    design: Any
+    closed_loop: Any
+    metrics: dict
+    ic_runs: tuple
+    files: dict[str, pathlib.Path]
+    timings: dict[str, float]
+
+    @property
+    def ok(self) -> bool:
+        return self.closed_loop.status == "ok"
+
+    def summary(self) -> dict[str, Any]:
+        m = self.metrics
+        out = {
+            "task": self.task.name,
+            "controller": self.closed_loop.controller,
+            "plant": self.closed_loop.plant,
+            "status": self.closed_loop.status,
+            "message": self.closed_loop.message,
+            "final_error": m["final_error"],
+            "max_error": m["max_error"],
+            "rms_error": m["rms_error"],
+            "scenario": self.settings.scenario.describe(),
+            "perturbation": dict(self.settings.scenario.perturb),
+            "mismatch": dataclasses.asdict(self.settings.scenario.mismatch),
+            "integral_action": self.settings.integral,
+            "optimal_cost": self.optimization.cost,
+            "optimization_status": self.optimization.status.value,
+            "closed_loop_wall_time_s": self.closed_loop.wall_time_s,
+            "real_time_factor": float(
+                self.closed_loop.t[-1] / max(self.closed_loop.wall_time_s, 1e-12)
+            ),
+            "timings_s": self.timings,
+            "metrics": m,
+            "initial_conditions": [
+                {"perturbation": ic, "status": cl.status, **_short_metrics(met)}
+                for ic, cl, met in self.ic_runs
+            ],
+            "files": {k: str(v) for k, v in self.files.items()},
+        }
+        if "solve_time_ms" in m:
+            out["solve_time_ms"] = m["solve_time_ms"]
+            out["osqp_iterations"] = m["osqp_iterations"]
+            out["qp_failures"] = len(m["qp_failures"])
+        return out
+
+
+def _short_metrics(m: dict) -> dict:
+    return {k: m[k] for k in ("final_error", "max_error", "rms_error", "settling_time_s")}
+
+
+def make_plant(settings: TrackSettings, *, dt: float, params):
+    """The plant of ``settings``: the MuJoCo twin (or its file / variant) or the model."""
+    from quadmj.errors import InputError
+    from quadmj.sim import ModelPlant, MujocoPlant
+
+    mm = settings.scenario.mismatch
+    if settings.plant == "mujoco":
+        return MujocoPlant(dt=dt, model=settings.model_path, mismatch=mm)
+    if mm.air_density or mm.actuator_lag:
+        raise InputError(
+            "air, wind and actuator lag exist only in the MuJoCo plant (--plant mujoco)"
+        )
+    return ModelPlant(
+        dt=dt,
+        params=params.replace(
+            m=params.m * mm.load_mass,
+            L=params.L * mm.link_length,
+            M=params.M * mm.drone_mass,
+            J=params.J * mm.drone_inertia,
+            l=params.l * mm.rotor_arm,
+        ),
+    )
+
+
+def make_controller(settings: TrackSettings, design):
+    from quadmj.mpc import MPCController
+    from quadmj.tracking import LQRController
+
+    if settings.controller == "mpc":
+        return MPCController(design, settings.mpc)
+    return LQRController(design)
+
+
+def track(
+    task: Task,
+    settings: TrackSettings | None = None,
+    out_dir: str | os.PathLike | None = None,
+    *,
+    plots: bool = True,
+    video=None,
+    video_path: str | os.PathLike | None = None,
+    progress: bool = False,
+) -> TrackRun:
+    """Optimize ``task``, design the tracker, run it closed loop, write the files.
+
+    ``video``: a ``quadmj.render.VideoOptions`` to render the run to ``video_path``
+    (default ``out_dir/<task>_<controller>_<plant>.mp4``), or None for no video.
+    """
+    import time
+
+    from quadmj.metrics import tracking_metrics
+    from quadmj.sim import run_closed_loop
+    from quadmj.tracking import TrackingWeights, design_tracking
+
+    settings = settings or TrackSettings()
+    timings: dict[str, float] = {}
+    out = ensure_dir(out_dir) if out_dir is not None else None
+    t0 = time.perf_counter()
+    problem, opt = solve_task(task, progress=progress)
+    timings["optimize"] = time.perf_counter() - t0
+    if not opt.converged:
+        raise RunFailed(f"the optimal trajectory was not found: {opt.message}")
+    t0 = time.perf_counter()
+    weights = TrackingWeights.from_task(task, Qi=settings.Qi)
+    design = design_tracking(
+        opt.x,
+        opt.u,
+        weights=weights,
+        dt=task.dt,
+        params=task.params,
+        integral=settings.integral,
+        terminal=settings.terminal,
+        pad=settings.mpc.horizon,
+    )
+    plant = make_plant(settings, dt=task.dt, params=task.params)
+    controller = make_controller(settings, design)
+    timings["design"] = time.perf_counter() - t0
+    steps = len(opt.u)
+    if settings.duration is not None:
+        steps = max(1, min(steps, round(settings.duration / task.dt)))
+    scenario = settings.scenario
+    bounds = dict(
+        x_min=settings.mpc.x_min,
+        x_max=settings.mpc.x_max,
+        u_min=settings.mpc.u_min,
+        u_max=settings.mpc.u_max,
+    )
+
+    def run(perturb, bar_desc):
+        bar = progress_bar(progress, desc=bar_desc, total=steps, unit="step")
+        last = [0]
+
+        def tick(k, total):
+            bar.update(k - last[0])
+            last[0] = k
+
+        try:
+            x0 = (
+                scenario.initial_state(opt.x[0])
+                if perturb is None
+                else _perturbed(opt.x[0], perturb)
+            )
+            return run_closed_loop(
+                plant,
+                controller,
+                x0=x0,
+                x_opt=opt.x,
+                u_opt=opt.u,
+                steps=steps,
+                noise_std=scenario.noise_std,
+                seed=scenario.seed,
+                progress=tick,
+            )
+        finally:
+            bar.close()
+
+    t0 = time.perf_counter()
+    cl = run(None, f"{settings.controller} on {settings.plant}")
+    timings["simulate"] = time.perf_counter() - t0
+    metrics = tracking_metrics(cl, **bounds)
+    ic_runs = []
+    t0 = time.perf_counter()
+    for ic in settings.ics:
+        cl_ic = run(ic, "other initial conditions")
+        ic_runs.append((ic, cl_ic, tracking_metrics(cl_ic, **bounds)))
+    timings["initial_conditions"] = time.perf_counter() - t0
+    files: dict[str, pathlib.Path] = {}
+    run_ = TrackRun(task, settings, opt, design, cl, metrics, tuple(ic_runs), files, timings)
+    if out is None:
+        return run_
+    n = len(cl.t)
+    arrays = {
+        "t": cl.t,
+        "x": cl.x,
+        "u": cl.u,
+        "x_meas": cl.x_meas,
+        "x_opt": cl.x_opt,
+        "u_opt": cl.u_opt,
+        "x_ref": _hold(problem.reference.x, n),
+        "u_ref": _hold(problem.reference.u, max(n - 1, 0)),
+        "dt": np.float64(task.dt),
+        "controller": np.array(cl.controller),
+        "plant": np.array(cl.plant),
+        "status": np.array(cl.status),
+        "task": np.array(task.name),
+        "ic_labels": np.array([_ic_label(ic) for ic, _, _ in ic_runs]),
+        "ic_errors": np.array([_hold(c.error, n) for _, c, _ in ic_runs]).reshape(
+            len(ic_runs), n, 8
+        ),
+    }
+    files["closed_loop"] = save_npz(out / "closed_loop.npz", arrays)
+    if plots:
+        t0 = time.perf_counter()
+        files.update(write_track_plots(out, run_))
+        timings["plots"] = time.perf_counter() - t0
+    if video is not None:
+        from quadmj import render
+
+        t0 = time.perf_counter()
+        path = video_path or out / f"task{task.name}_{settings.controller}_{settings.plant}.mp4"
+        files["video"] = render.render_closed_loop(path, run_, options=video, progress=progress)
+        timings["video"] = time.perf_counter() - t0
+    files["summary"] = out / "summary.json"
+    save_json(files["summary"], run_.summary())
+    return run_
+
+
+class RunFailed(RuntimeError):
+    """A run that could not complete (the CLI's exit code 1)."""
+
+
+def _perturbed(x0, perturb) -> np.ndarray:
+    from quadmj.sim import Scenario
+
+    return Scenario(perturb=perturb).initial_state(x0)
+
+
+def _ic_label(ic: dict) -> str:
+    return ", ".join(f"{k}0 {v:+g}" for k, v in ic.items()) or "unperturbed"
+
+
+def _hold(a: np.ndarray, n: int) -> np.ndarray:
+    if n <= len(a):
+        return a[:n]
+    return np.concatenate([a, np.repeat(a[-1:], n - len(a), 0)])
+
+
+def write_track_plots(out: pathlib.Path, run: TrackRun) -> dict[str, pathlib.Path]:
+    """The chapter-4 plots of a tracking run; returns name -> path."""
+    from quadmj import plots
+
+    cl, st = run.closed_loop, run.settings
+    label = f"{cl.controller.upper()} on {cl.plant}"
+    main_label = _ic_label(dict(st.scenario.perturb))
+    errors = {main_label: cl.error}
+    for ic, c, _ in run.ic_runs:
+        errors[_ic_label(ic)] = c.error
+    bounds = (st.mpc.u_min, st.mpc.u_max) if st.controller == "mpc" else (None, None)
+    return {
+        "tracking_plot": plots.plot_tracking(
+            out / "tracking.png",
+            cl.t,
+            cl.x,
+            cl.u,
+            cl.x_opt,
+            cl.u_opt,
+            title=f"Task {run.task.name}: {label}, {st.scenario.describe()}",
+        ),
+        "errors_plot": plots.plot_tracking_errors(
+            out / "tracking_errors.png",
+            cl.t,
+            errors,
+            title=f"Task {run.task.name}: {label}, tracking errors x - x* for several "
+            "initial conditions",
+        ),
+        "inputs_plot": plots.plot_inputs(
+            out / "inputs.png",
+            cl.t,
+            cl.u,
+            cl.u_opt,
+            lower=bounds[0],
+            upper=bounds[1],
+            title=f"Task {run.task.name}: {label}, inputs"
+            + (" with their bounds" if bounds[0] is not None else ""),
+        ),
+    }

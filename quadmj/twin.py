@@ -198,9 +198,11 @@ class TwinMap:
     # -- state -------------------------------------------------------------------------
     def state(self, data: mujoco.MjData) -> np.ndarray:
         """The report's state x [8] from ``data.qpos``, ``data.qvel``."""
-        q = data.qpos[self.qpos_adr]
-        v = data.qvel[self.dof_adr]
-        return np.concatenate([self.T @ q + self.r0, self.T @ v])
+        x = np.empty(8)
+        np.dot(self.T, data.qpos[self.qpos_adr], out=x[:4])
+        np.dot(self.T, data.qvel[self.dof_adr], out=x[4:])
+        x[:4] += self.r0
+        return x
 
     def set_state(self, data: mujoco.MjData, x) -> None:
         """Write the report's state x [8] into ``data.qpos``, ``data.qvel``."""

@@ -102,3 +102,133 @@ def test_installed_package_finds_its_model(tmp_path):
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
     )
     assert proc.stdout.strip().endswith("quadrotor_load.xml")
+
+
+TRACK_NPZ = {"t", "x", "u", "x_opt", "u_opt"}
+TRACK_SUMMARY = {"controller", "plant", "status", "final_error", "max_error", "rms_error"}
+
+
+@pytest.mark.parametrize("controller", ["lqr", "mpc"])
+def test_track_writes_documented_files(tmp_path, controller, capsys):
+    out = tmp_path / "track"
+    argv = [
+        "track",
+        "--task",
+        "2",
+        "--duration",
+        "6",
+        "--controller",
+        controller,
+        "--no-video",
+        "--out",
+        str(out),
+        "--ic",
+        "theta=0.1",
+    ]
+    assert main(argv) == 0
+    table = capsys.readouterr().out
+    assert "final position error" in table and str(out / "summary.json") in table
+    with np.load(out / "closed_loop.npz") as z:
+        assert TRACK_NPZ <= set(z.files)
+        assert z["x"].shape == (600, 8) and z["u"].shape == (599, 2)
+        assert z["x_opt"].shape == z["x"].shape and z["ic_errors"].shape == (1, 600, 8)
+        np.testing.assert_allclose(z["x"][0, 2:4], z["x_opt"][0, 2:4] + [0.3, 0.25])
+    summary = json.loads((out / "summary.json").read_text())
+    assert TRACK_SUMMARY <= set(summary)
+    assert summary["controller"] == controller and summary["plant"] == "mujoco"
+    if controller == "mpc":
+        assert {"p50", "p99", "max"} <= set(summary["solve_time_ms"])
+    for png in ("tracking", "tracking_errors", "inputs"):
+        assert (out / f"{png}.png").stat().st_size > 10_000
+
+
+def test_track_json_on_the_model_plant_with_a_mismatch(tmp_path, capsys):
+    argv = [
+        "track",
+        "--task",
+        "2",
+        "--duration",
+        "4",
+        "--plant",
+        "model",
+        "--no-video",
+        "--no-ics",
+        "--json",
+        "--out",
+        str(tmp_path),
+        "--mismatch",
+        "load_mass=1.3",
+        "--perturb",
+        "theta=0.1",
+    ]
+    assert main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["plant"] == "model" and summary["perturbation"] == {"theta": 0.1}
+    assert summary["mismatch"]["load_mass"] == 1.3
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--perturb", "alpha"], "NAME=VALUE"),
+        (["--perturb", "gamma=1"], "unknown state 'gamma'"),
+        (["--mismatch", "mass=2"], "unknown mismatch 'mass'"),
+        (["--mismatch", "wind=3"], "air_density > 0"),
+        (["--model", "/nonexistent/twin.xml"], "model file not found"),
+        (["--plant", "model", "--mismatch", "air_density=1.2"], "only in the MuJoCo plant"),
+        (["--size", "640"], "WIDTHxHEIGHT"),
+        (["--dt", "0"], "dt must be a positive"),
+    ],
+)
+def test_track_bad_input_exits_2(tmp_path, extra, message, capsys):
+    argv = [
+        "track",
+        "--task",
+        "2",
+        "--duration",
+        "2",
+        "--no-video",
+        "--no-ics",
+        "--out",
+        str(tmp_path),
+        *extra,
+    ]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_track_exits_1_when_the_run_fails(tmp_path, capsys):
+    # the optimization stops before converging: nothing to track
+    argv = [
+        "track",
+        "--task",
+        "2",
+        "--duration",
+        "2",
+        "--no-video",
+        "--no-ics",
+        "--out",
+        str(tmp_path),
+        "--set",
+        "newton.max_iterations=0",
+    ]
+    assert main(argv) == 1
+    assert "not found" in capsys.readouterr().err
+    # the closed loop diverges: the start is beyond the divergence threshold
+    argv = [
+        "track",
+        "--task",
+        "2",
+        "--duration",
+        "5",
+        "--no-video",
+        "--no-ics",
+        "--out",
+        str(tmp_path),
+        "--plant",
+        "model",
+        "--perturb",
+        "vy=150",
+    ]
+    assert main(argv) == 1

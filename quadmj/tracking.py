@@ -1,0 +1,232 @@
+"""Tracking design about an optimal trajectory, and the time-varying LQR (report 4.1).
+
+The controllers are designed on the analytic model, linearized along the optimal
+trajectory (x*, u*) (x*: [TT, 8], u*: [TT-1, 2]):
+
+  dx[t+1] = A_t dx[t] + B_t du[t],   A_t = dF/dx(x*_t, u*_t), B_t = dF/du(x*_t, u*_t).
+
+Integral action (default): the error state is augmented with the integral of the position
+error, z[t+1] = z[t] + dt (p[t] - p*_t), p = (xp, yp), so the error state is
+e = [dx; z] (n_e = 10) and
+
+  A_e = [[A_t, 0], [dt C, I]],  B_e = [[B_t], [0]],  C = [I_2 0] (the position rows),
+
+with the integral weighted by Qi in the stage and terminal costs. This removes the steady
+offset that a mismatched plant (a heavier load, say) leaves under a purely proportional
+law. ``integral=False`` is the report's plain TV-LQR.
+
+The finite-horizon Riccati recursion (``quadmj.lqr``, shared with Newton) runs backwards
+over the trajectory padded by ``pad`` samples and gives K_t [2, n_e] and the cost-to-go
+P_t [n_e, n_e] (the MPC's terminal weight). It starts from P_end, by default
+(``terminal="dare"``) the infinite-horizon cost-to-go at the final sample (scipy's
+``solve_discrete_are``): the trajectories end at rest at an equilibrium and the regulator
+keeps regulating there. The report's choice, P_end = QT (``terminal="QT"``), lets the
+gains decay over the last seconds, and a mismatched plant then drifts off at the end
+(a 30 % heavier load sinks by 2-3 cm in the last 2 s). Beyond the
+end of x* the reference holds its last sample and the input its last value (the
+trajectories end at rest at an equilibrium): the padding.
+
+TV-LQR law: u_t = u*_t + K_t e_t (report (4.4)), e_t = [x_t - x*_t; z_t].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from quadmj import lqr
+from quadmj.cost import weight_matrix
+from quadmj.discrete import EulerQuadrotor
+from quadmj.errors import InputError
+from quadmj.model import NU, NX, as_float_array, check_dt
+from quadmj.params import Params
+
+__all__ = ["LQRController", "TrackingDesign", "TrackingWeights", "design_tracking"]
+
+_POSITION = (0, 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingWeights:
+    """Diagonal weights of the tracking regulator: Q [8], R [2], QT [8] on the state
+    error and input deviation; Qi [2] on the integral of the position error (m s)."""
+
+    Q: tuple[float, ...]
+    R: tuple[float, ...]
+    QT: tuple[float, ...]
+    Qi: tuple[float, float] = (300.0, 300.0)
+
+    def __post_init__(self) -> None:
+        for name, size in (("Q", NX), ("R", NU), ("QT", NX), ("Qi", 2)):
+            value = tuple(float(v) for v in np.ravel(getattr(self, name)))
+            if len(value) != size or not all(np.isfinite(value)) or min(value) < 0:
+                raise InputError(
+                    f"{name} must be {size} finite numbers >= 0, got {getattr(self, name)!r}"
+                )
+            object.__setattr__(self, name, value)
+        if min(self.R) <= 0:
+            raise InputError(f"R must be > 0, got {self.R}")
+
+    @classmethod
+    def from_task(cls, task, *, Qi: tuple[float, float] | None = None) -> TrackingWeights:
+        """The Newton weights of ``task`` (the report's choice for its LQR), and Qi."""
+        if Qi is None:
+            return cls(Q=task.Q, R=task.R, QT=task.QT)
+        return cls(Q=task.Q, R=task.R, QT=task.QT, Qi=Qi)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingDesign:
+    """The linearization and the regulator along a padded optimal trajectory.
+
+    x_ref: [N+1, 8], u_ref: [N, 2] (x*, u* padded by ``pad``); A: [N, n_e, n_e],
+    B: [N, n_e, 2]; Q: [n_e, n_e], R: [2, 2], QT: [n_e, n_e]; K: [N, 2, n_e],
+    P: [N+1, n_e, n_e]; n_e = 10 with integral action, else 8. TT = len(x*).
+    """
+
+    x_ref: np.ndarray
+    u_ref: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    QT: np.ndarray
+    K: np.ndarray
+    P: np.ndarray
+    dt: float
+    TT: int
+    integral: bool
+    weights: TrackingWeights
+    params: Params
+
+    @property
+    def ne(self) -> int:
+        return self.A.shape[1]
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps along the padded trajectory."""
+        return len(self.u_ref)
+
+    def error(self, t: int, x: np.ndarray, z: np.ndarray | None) -> np.ndarray:
+        """e_t = [x - x*_t; z] [n_e] (z: the integral of the position error, or None)."""
+        e = x - self.x_ref[min(t, len(self.x_ref) - 1)]
+        return np.concatenate([e, z]) if self.integral else e
+
+    def integrate(self, t: int, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """z[t+1] = z[t] + dt (p - p*_t)."""
+        ref = self.x_ref[min(t, len(self.x_ref) - 1)]
+        return z + self.dt * (x[:2] - ref[:2])
+
+
+def _pad(x_opt: np.ndarray, u_opt: np.ndarray, pad: int) -> tuple[np.ndarray, np.ndarray]:
+    if pad == 0:
+        return x_opt, u_opt
+    return (
+        np.concatenate([x_opt, np.repeat(x_opt[-1:], pad, 0)]),
+        np.concatenate([u_opt, np.repeat(u_opt[-1:], pad, 0)]),
+    )
+
+
+def _dare(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The infinite-horizon cost-to-go at the final equilibrium (scipy's DARE solver)."""
+    import scipy.linalg
+
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    return 0.5 * (P + P.T)
+
+
+def design_tracking(
+    x_opt,
+    u_opt,
+    *,
+    weights: TrackingWeights,
+    dt: float,
+    params: Params | None = None,
+    integral: bool = True,
+    terminal: str = "dare",
+    pad: int = 0,
+) -> TrackingDesign:
+    """Linearize along (x*, u*) padded by ``pad`` samples and run the Riccati recursion."""
+    params = params or Params()
+    dt = check_dt(dt)
+    x_opt = as_float_array(x_opt, "x_opt", (NX,), "optimal states [TT, 8]")
+    u_opt = as_float_array(u_opt, "u_opt", (NU,), "optimal inputs [TT-1, 2]")
+    if x_opt.ndim != 2 or u_opt.ndim != 2 or len(u_opt) != len(x_opt) - 1:
+        raise InputError(
+            f"x_opt must be [TT, 8] and u_opt [TT-1, 2], got {x_opt.shape}, {u_opt.shape}"
+        )
+    if isinstance(pad, bool) or not isinstance(pad, (int, np.integer)) or pad < 0:
+        raise InputError(f"pad must be an integer >= 0, got {pad!r}")
+    x_ref, u_ref = _pad(x_opt, u_opt, int(pad))
+    A, B = EulerQuadrotor(params, dt=dt).linearize(x_ref, u_ref)
+    Q = weight_matrix(weights.Q, NX, "Q", definite=False)
+    QT = weight_matrix(weights.QT, NX, "QT", definite=False)
+    R = weight_matrix(weights.R, NU, "R", definite=True)
+    if integral:
+        N = len(u_ref)
+        Ae = np.zeros((N, NX + 2, NX + 2))
+        Ae[:, :NX, :NX] = A
+        Ae[:, NX:, NX:] = np.eye(2)
+        Ae[:, NX, 0] = Ae[:, NX + 1, 1] = dt
+        Be = np.zeros((N, NX + 2, NU))
+        Be[:, :NX] = B
+        A, B = Ae, Be
+        Qi = np.diag(weights.Qi)
+        Q = np.block([[Q, np.zeros((NX, 2))], [np.zeros((2, NX)), Qi]])
+        QT = np.block([[QT, np.zeros((NX, 2))], [np.zeros((2, NX)), Qi]])
+    if terminal == "dare":
+        P_end = _dare(A[-1], B[-1], Q, R)
+    elif terminal == "QT":
+        P_end = QT
+    else:
+        raise InputError(f"terminal must be 'dare' or 'QT', got {terminal!r}")
+    ric = lqr.tvlqr(A, B, Q, R, P_end)
+    if not ric.ok:  # R > 0 and Q, QT >= 0 make this impossible; kept as a guard
+        raise RuntimeError(f"tracking Riccati failed at stage {ric.failed_stage}")
+    return TrackingDesign(
+        x_ref=x_ref,
+        u_ref=u_ref,
+        A=A,
+        B=B,
+        Q=Q,
+        R=R,
+        QT=QT,
+        K=ric.K,
+        P=ric.P,
+        dt=dt,
+        TT=len(x_opt),
+        integral=integral,
+        weights=weights,
+        params=params,
+    )
+
+
+class LQRController:
+    """Time-varying LQR about the optimal trajectory: u_t = u*_t + K_t e_t.
+
+    Call ``reset()`` before a run, then ``u = ctrl(t, x_measured)`` at each step t.
+    """
+
+    def __init__(self, design: TrackingDesign) -> None:
+        self.design = design
+        self.name = "lqr" + ("" if design.integral else "-plain")
+        self.reset()
+
+    def reset(self) -> None:
+        self.z = np.zeros(2)
+        self._e = np.zeros(self.design.ne)
+        self.stats: dict = {}
+
+    def __call__(self, t: int, x: np.ndarray) -> np.ndarray:
+        d = self.design
+        k = min(t, d.steps - 1)
+        e = self._e
+        np.subtract(x, d.x_ref[min(t, len(d.x_ref) - 1)], out=e[:NX])
+        if d.integral:
+            e[NX:] = self.z
+        u = d.u_ref[k] + d.K[k] @ e
+        if d.integral:
+            self.z = self.z + d.dt * e[:2]  # z[t+1] = z[t] + dt (p - p*_t)
+        return u

@@ -1,0 +1,157 @@
+"""Plants, scenarios and the closed-loop runner."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from quadmj import model
+from quadmj.equilibria import hover
+from quadmj.errors import InputError
+from quadmj.metrics import tracking_metrics
+from quadmj.sim import ModelPlant, MujocoPlant, Scenario, parse_perturbation, run_closed_loop
+from quadmj.variants import AIR_DENSITY, Mismatch
+
+
+class _Hold:
+    """Open loop: applies a fixed input sequence."""
+
+    name = "hold"
+
+    def __init__(self, U):
+        self.U = U
+
+    def reset(self):
+        pass
+
+    def __call__(self, t, x):
+        return self.U[t]
+
+
+def test_model_plant_is_the_euler_rollout(rng):
+    U = np.column_stack([0.7 + 0.05 * rng.normal(size=30), 0.001 * rng.normal(size=30)])
+    x0 = np.r_[0, 0, 0.2, 0.1, 0, 0, 0, 0]
+    cl = run_closed_loop(
+        ModelPlant(dt=0.01), _Hold(U), x0=x0, x_opt=np.zeros((31, 8)), u_opt=np.zeros((30, 2))
+    )
+    np.testing.assert_array_equal(cl.x, model.rollout(x0, U, dt=0.01))
+
+
+def test_mujoco_plant_hovers_and_follows_the_model_closely():
+    x, u = hover(1.0, 0.5)
+    plant = MujocoPlant(dt=0.01)
+    assert plant.substeps == 2
+    cl = run_closed_loop(
+        plant,
+        _Hold(np.tile(u, (100, 1))),
+        x0=x,
+        x_opt=np.tile(x, (101, 1)),
+        u_opt=np.tile(u, (100, 1)),
+    )
+    assert np.max(np.abs(cl.error)) < 1e-12
+
+
+def test_mujoco_plant_rejects_a_non_multiple_control_period():
+    with pytest.raises(InputError, match="whole multiple"):
+        MujocoPlant(dt=0.0123)
+
+
+def test_lagged_rotors_start_at_hover_thrust():
+    x, u = hover()
+    plant = MujocoPlant(dt=0.01, mismatch=Mismatch(actuator_lag=0.05))
+    plant.reset(x)
+    for _ in range(50):
+        plant.step(u)
+    assert np.max(np.abs(plant.state() - x)) < 1e-9
+
+
+def test_gusts_reach_the_plant():
+    x, u = hover()
+    mm = Mismatch(air_density=AIR_DENSITY, gust=3.0, gust_period=1.0, seed=1)
+    plant = MujocoPlant(dt=0.01, mismatch=mm)
+    plant.reset(x)
+    winds = []
+    for _ in range(100):
+        plant.step(u)
+        winds.append(plant.model.opt.wind[0])
+    assert np.ptp(winds) > 1.0
+    assert np.max(np.abs(plant.state()[:2])) > 1e-3  # the drone is blown around
+
+
+def test_noise_is_seeded_and_only_in_the_measurement():
+    x, u = hover()
+    U = np.tile(u, (20, 1))
+    ref = dict(x0=x, x_opt=np.tile(x, (21, 1)), u_opt=U)
+    a = run_closed_loop(ModelPlant(dt=0.01), _Hold(U), noise_std=0.01, seed=3, **ref)
+    b = run_closed_loop(ModelPlant(dt=0.01), _Hold(U), noise_std=0.01, seed=3, **ref)
+    c = run_closed_loop(ModelPlant(dt=0.01), _Hold(U), noise_std=0.01, seed=4, **ref)
+    np.testing.assert_array_equal(a.x_meas, b.x_meas)
+    assert not np.array_equal(a.x_meas, c.x_meas)
+    np.testing.assert_array_equal(a.x, np.tile(x, (21, 1)))  # open loop: unaffected
+
+
+def test_non_finite_controller_output_stops_the_run():
+    x, u = hover()
+    U = np.tile(u, (20, 1))
+    U[7] = np.nan
+    cl = run_closed_loop(
+        ModelPlant(dt=0.01), _Hold(U), x0=x, x_opt=np.tile(x, (21, 1)), u_opt=np.tile(u, (20, 1))
+    )
+    assert cl.status == "diverged" and "step 7" in cl.message
+    assert len(cl.u) == 7 and np.all(np.isfinite(cl.u)) and np.all(np.isfinite(cl.x))
+
+
+def test_perturbation_parsing():
+    assert parse_perturbation("alpha=0.3, theta=0.25") == {"alpha": 0.3, "theta": 0.25}
+    assert parse_perturbation("") == {}
+    with pytest.raises(InputError, match="unknown state 'beta'"):
+        parse_perturbation("beta=1")
+    with pytest.raises(InputError, match="NAME=VALUE"):
+        parse_perturbation("alpha")
+    with pytest.raises(InputError, match="must be a number"):
+        parse_perturbation("alpha=big")
+    x0 = Scenario().initial_state(np.zeros(8))
+    np.testing.assert_array_equal(x0, [0, 0, 0.3, 0.25, 0, 0, 0, 0])
+
+
+def test_metrics_on_a_known_error():
+    x, u = hover()
+    t = np.arange(101) * 0.01
+    X = np.tile(x, (101, 1))
+    X[:, 1] = 0.01 * np.exp(-t)  # an altitude error decaying from 1 cm
+    cl = type(
+        "CL",
+        (),
+        {
+            "t": t,
+            "x": X,
+            "u": np.tile(u, (100, 1)),
+            "u_opt": np.tile(u, (100, 1)),
+            "controller_stats": {},
+            "error": X - x,
+        },
+    )
+    m = tracking_metrics(cl, settle_tol=0.002)
+    assert m["max_error"] == pytest.approx(0.01)
+    assert m["final_error"] == pytest.approx(0.01 * np.exp(-1))
+    assert m["settling_time_s"] is None  # 3.7 mm at the end: never below 2 mm
+    m = tracking_metrics(cl, settle_tol=0.005)
+    assert m["settling_time_s"] == pytest.approx(np.ceil(np.log(0.01 / 0.005) * 100) / 100)
+    assert m["control_effort"] == 0.0
+
+
+def test_a_run_far_from_the_trajectory_is_declared_diverged():
+    x, u = hover()
+    U = np.tile(u * [0.0, 1.0], (300, 1))  # no thrust: free fall
+    cl = run_closed_loop(
+        ModelPlant(dt=0.01),
+        _Hold(U),
+        x0=x,
+        x_opt=np.tile(x, (301, 1)),
+        u_opt=np.tile(u, (300, 1)),
+        max_error=1.0,
+    )
+    assert cl.status == "diverged" and "exceeds 1" in cl.message
+    # stopped when the fall speed g t passed 1 m/s
+    assert cl.t[-1] == pytest.approx(1.0 / 9.81, abs=0.011)
+    assert abs(cl.x[-1, 5]) > 1.0 and np.all(np.abs(cl.x[:-1, 5]) <= 1.0)
