@@ -24,9 +24,10 @@ equilibrium), so the horizon keeps its length up to the last step.
 The QP is built once (scipy CSC with the sparsity pattern of every A_t, B_t), and each
 step only updates numbers: ``update(Px=, Ax=, l=, u=)`` for the terminal weight, the
 dynamics blocks, the measured state and the shifted bounds, then a warm start from the
-previous solution shifted by one stage. A QP that OSQP does not solve is recorded
-(step, status) and the step falls back to the shifted previous plan (or, at the first
-step, the LQR law clipped to the input bounds): NaN never reaches the plant.
+previous solution (as it is by default, or shifted by one stage). A QP that OSQP does
+not solve is recorded (step, status) and the step falls back to the shifted previous
+plan (or, at the first step, the LQR law clipped to the input bounds): NaN never reaches
+the plant.
 """
 
 from __future__ import annotations
@@ -79,8 +80,9 @@ class MPCSettings:
     "report". rho, rho2: exact-penalty weights of the slacks. soft_row_scale: the soft
     bound rows are multiplied by this factor (a per-row conditioning that OSQP's scaling
     does not find; it cuts the iterations where those bounds are active by ~2-4x).
-    shift_warm_start: warm start from the previous solution shifted by one stage (else
-    OSQP's own, unshifted)."""
+    shift_warm_start: warm start from the previous solution shifted by one stage; the
+    default is OSQP's own warm start from the previous solution as it is, which needs
+    fewer iterations here where the soft bounds become active (see the benchmark)."""
 
     horizon: int = 20
     u_min: tuple[float, ...] = (-10.0, -0.5)
@@ -91,7 +93,7 @@ class MPCSettings:
     rho: float = 1e4
     rho2: float = 10.0
     soft_row_scale: float = 100.0
-    shift_warm_start: bool = True
+    shift_warm_start: bool = False
     osqp: OSQPSettings = dataclasses.field(default_factory=OSQPSettings)
 
     def __post_init__(self) -> None:
