@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pathlib
 import sys
 from collections.abc import Sequence
 
@@ -151,12 +152,51 @@ def _track_settings(args: argparse.Namespace):
 
 
 def _video_options(args: argparse.Namespace):
-    if args.no_video:
+    if getattr(args, "no_video", False):
         return None
     from quadmj.render import VideoOptions
 
     width, height = args.size
-    return VideoOptions(width=width, height=height, fps=args.fps)
+    return VideoOptions(
+        width=width, height=height, fps=args.fps, camera=args.camera, shadows=args.shadows
+    )
+
+
+def _add_video_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--size",
+        type=_size,
+        default=(640, 480),
+        metavar="WxH",
+        help="video size, even numbers (default 640x480)",
+    )
+    p.add_argument(
+        "--fps", type=_positive_float, default=30.0, help="video frame rate (default 30)"
+    )
+    p.add_argument(
+        "--camera",
+        default="side",
+        help="camera of the model: side (fixed, default) or track (follows)",
+    )
+    p.add_argument(
+        "--shadows",
+        action="store_true",
+        help="shadow mapping (about twice the rendering time on a CPU)",
+    )
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    from quadmj.runs import render_files
+
+    options = _video_options(args)
+    out = args.out or str(pathlib.Path(args.files[0]).with_suffix(".mp4"))
+    path = render_files(
+        args.files, out, options=options, model_path=args.model, progress=_show_progress(args)
+    )
+    if not args.quiet:
+        kind = "side-by-side video" if len(args.files) > 1 else "video"
+        print(f"{kind}: {path}")
+    return EXIT_OK
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
@@ -234,8 +274,10 @@ def _size(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(
             f"expected WIDTHxHEIGHT, e.g. 640x480, got {text!r}"
         ) from None
-    if w < 16 or h < 16:
-        raise argparse.ArgumentTypeError(f"video size must be at least 16x16, got {text!r}")
+    if w < 16 or h < 16 or w % 2 or h % 2:
+        raise argparse.ArgumentTypeError(
+            f"video size must be even numbers (H.264), at least 16x16, got {text!r}"
+        )
     return w, h
 
 
@@ -458,12 +500,7 @@ def _build_parser() -> argparse.ArgumentParser:
         metavar="FILE.mp4",
         help="video path (default videos/task<T>_<controller>_<plant>.mp4)",
     )
-    p.add_argument(
-        "--size", type=_size, default=(640, 480), metavar="WxH", help="video size (default 640x480)"
-    )
-    p.add_argument(
-        "--fps", type=_positive_float, default=30.0, help="video frame rate (default 30)"
-    )
+    _add_video_options(p)
     p.add_argument(
         "--out",
         metavar="DIR",
@@ -472,6 +509,33 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bars, no table")
     p.set_defaults(func=_cmd_track)
+
+    p = sub.add_parser(
+        "render",
+        help="render saved closed loops (closed_loop.npz) to an MP4",
+        description=(
+            "Film one or more closed_loop.npz files (written by quadmj track) with MuJoCo's "
+            "offscreen renderer. Several files give one side-by-side video, e.g. LQR | MPC "
+            "or nominal | mismatched plant; each panel uses the model its run was "
+            "simulated in."
+        ),
+        epilog=(
+            "examples:\n"
+            "  quadmj render runs/track-task2-lqr-mujoco/closed_loop.npz\n"
+            "  quadmj render runs/lqr/closed_loop.npz runs/mpc/closed_loop.npz "
+            "--out videos/lqr_vs_mpc.mp4\n"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("files", nargs="+", metavar="FILE.npz", help="closed_loop.npz file(s)")
+    p.add_argument(
+        "--out", metavar="FILE.mp4", help="video path (default: FILE.mp4 beside the first file)"
+    )
+    p.add_argument("--model", metavar="FILE.xml", help="film with this MJCF instead")
+    _add_video_options(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no message")
+    p.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
+    p.set_defaults(func=_cmd_render)
     return parser
 
 
@@ -492,6 +556,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version and usage errors
         return int(exc.code or 0)
+    if args.command in ("track", "render"):
+        # MuJoCo fixes its OpenGL backend at import: choose it first (egl when headless).
+        from quadmj.render import select_gl_backend
+
+        select_gl_backend()
     from quadmj.errors import InputError
 
     if getattr(args, "out", "unset") is None and args.command == "optimize":

@@ -18,8 +18,10 @@ the analytic model, runs it closed loop on the plant and writes
   closed_loop.npz  t [N+1] s; x [N+1, 8] true states; u [N, 2] applied inputs; x_meas
                    [N+1, 8] measured states; x_opt [N+1, 8], u_opt [N, 2] the optimal
                    trajectory tracked; x_ref [N+1, 8], u_ref [N, 2] the desired curve;
-                   dt []; controller, plant, status (strings); ic_labels [n], ic_errors
-                   [n, N+1, 8] the errors x - x* of the extra initial conditions
+                   dt []; controller, plant, status, task (strings); mismatch (JSON of
+                   the plant's ``Mismatch``) and model_path (the MJCF, '' for the shipped
+                   twin), so that ``quadmj render`` films the same model; ic_labels [n],
+                   ic_errors [n, N+1, 8] the errors x - x* of the extra initial conditions
   summary.json     controller, plant, status, final_error, max_error, rms_error [m]
                    (position error), the other metrics (``quadmj.metrics``), for MPC
                    solve_time_ms {p50, p99, max} and OSQP iterations, the scenario, the
@@ -33,8 +35,10 @@ Every file is written atomically (``quadmj.io``).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import pathlib
+import sys
 from typing import Any
 
 import numpy as np
@@ -279,6 +283,7 @@ class TrackRun:
 
     task: Task
     settings: TrackSettings
+    problem: Problem
     optimization: NewtonResult
     design: Any
     closed_loop: Any
@@ -458,7 +463,9 @@ def track(
         ic_runs.append((ic, cl_ic, tracking_metrics(cl_ic, **bounds)))
     timings["initial_conditions"] = time.perf_counter() - t0
     files: dict[str, pathlib.Path] = {}
-    run_ = TrackRun(task, settings, opt, design, cl, metrics, tuple(ic_runs), files, timings)
+    run_ = TrackRun(
+        task, settings, problem, opt, design, cl, metrics, tuple(ic_runs), files, timings
+    )
     if out is None:
         return run_
     n = len(cl.t)
@@ -476,6 +483,8 @@ def track(
         "plant": np.array(cl.plant),
         "status": np.array(cl.status),
         "task": np.array(task.name),
+        "mismatch": np.array(json.dumps(dataclasses.asdict(scenario.mismatch))),
+        "model_path": np.array(str(settings.model_path or "")),
         "ic_labels": np.array([_ic_label(ic) for ic, _, _ in ic_runs]),
         "ic_errors": np.array([_hold(c.error, n) for _, c, _ in ic_runs]).reshape(
             len(ic_runs), n, 8
@@ -486,16 +495,145 @@ def track(
         t0 = time.perf_counter()
         files.update(write_track_plots(out, run_))
         timings["plots"] = time.perf_counter() - t0
+    video_error = None
     if video is not None:
-        from quadmj import render
+        from quadmj.render import RenderUnavailable
 
         t0 = time.perf_counter()
-        path = video_path or out / f"task{task.name}_{settings.controller}_{settings.plant}.mp4"
-        files["video"] = render.render_closed_loop(path, run_, options=video, progress=progress)
+        path = pathlib.Path(
+            video_path or out / f"task{task.name}_{settings.controller}_{settings.plant}.mp4"
+        )
+        ensure_dir(path.parent)
+        try:
+            files["video"] = render_run(
+                path,
+                run_,
+                plant_model=getattr(plant, "model", None),
+                options=video,
+                progress=progress,
+            )
+        except RenderUnavailable as exc:  # no OpenGL here: everything but the video
+            video_error = str(exc)
+            print(f"quadmj: {exc}; no video written", file=sys.stderr)
         timings["video"] = time.perf_counter() - t0
     files["summary"] = out / "summary.json"
-    save_json(files["summary"], run_.summary())
+    summary = run_.summary()
+    if video_error:
+        summary["video_error"] = video_error
+    save_json(files["summary"], summary)
     return run_
+
+
+def _labels(controller: str, plant: str, settings: TrackSettings | None = None) -> dict:
+    names = {"lqr": "TV-LQR", "lqr-plain": "TV-LQR (plain)", "mpc": "MPC (OSQP)"}
+    labels = {
+        "controller": names.get(controller, controller),
+        "plant": "MuJoCo" if plant == "mujoco" else "Euler model",
+    }
+    if settings is not None and not settings.scenario.mismatch.is_nominal:
+        labels["mismatch"] = settings.scenario.mismatch.describe()
+    return labels
+
+
+def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress: bool = False):
+    """The video of a tracking run: the flown trajectory in the plant's model (the shipped
+    twin for the model plant), with the desired and the optimal paths."""
+    from quadmj import render
+
+    cl = run.closed_loop
+    n = len(cl.t)
+    bar = progress_bar(progress, desc="render video", unit="frame")
+
+    def tick(k, total):
+        bar.total = total
+        bar.update(k - bar.n)
+
+    try:
+        return render.render_video(
+            path,
+            cl.x,
+            t=cl.t,
+            model=plant_model,
+            x_ref=_hold(run.problem.reference.x, n),
+            x_opt=cl.x_opt,
+            labels=_labels(cl.controller, cl.plant, run.settings),
+            options=options or render.VideoOptions(),
+            progress=tick if progress else None,
+        )
+    finally:
+        bar.close()
+
+
+def render_files(paths, out, *, options=None, model_path=None, progress: bool = False):
+    """A video of saved closed loops (``closed_loop.npz`` files): one file gives one panel,
+    several give a side-by-side video (e.g. LQR | MPC, nominal | mismatched plant). Each
+    panel uses the model its run was simulated in (the recorded MJCF and mismatch), unless
+    ``model_path`` is given."""
+    from quadmj import render
+    from quadmj.errors import InputError
+    from quadmj.twin import load_model
+    from quadmj.variants import Mismatch, make_variant
+
+    runs = []
+    for p in paths:
+        p = pathlib.Path(p)
+        if not p.is_file():
+            raise InputError(f"closed-loop file not found: {p}")
+        try:
+            with np.load(p) as z:
+                data = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as exc:
+            raise InputError(f"cannot read {p} as a .npz file: {exc}") from None
+        missing = [k for k in ("t", "x") if k not in data]
+        if missing:
+            raise InputError(
+                f"{p} has no {', '.join(missing)} array (expected the "
+                "closed_loop.npz written by quadmj track)"
+            )
+        mm = Mismatch()
+        if "mismatch" in data:
+            mm = Mismatch(**json.loads(str(data["mismatch"])))
+        recorded = str(data["model_path"]) if "model_path" in data else ""
+        mpath = model_path or (recorded or None)
+        model = make_variant(mm, path=mpath) if not mm.is_nominal else load_model(mpath)
+        controller = str(data.get("controller", "")) or "closed loop"
+        plant = str(data.get("plant", "")) or "mujoco"
+        runs.append(
+            {
+                "x": data["x"],
+                "t": data["t"],
+                "x_ref": data.get("x_ref"),
+                "x_opt": data.get("x_opt"),
+                "labels": _labels(controller, plant),
+                "model": model,
+            }
+        )
+    bar = progress_bar(progress, desc="render video", unit="frame")
+
+    def tick(k, total):
+        bar.total = total
+        bar.update(k - bar.n)
+
+    options = options or render.VideoOptions()
+    try:
+        if len(runs) == 1:
+            r = runs[0]
+            return render.render_video(
+                out,
+                r["x"],
+                t=r["t"],
+                model=r["model"],
+                x_ref=r["x_ref"],
+                x_opt=r["x_opt"],
+                labels=r["labels"],
+                options=options,
+                progress=tick if progress else None,
+            )
+        return render.render_side_by_side(
+            out, runs, options=options, progress=tick if progress else None
+        )
+    finally:
+        bar.close()
 
 
 class RunFailed(RuntimeError):

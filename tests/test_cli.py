@@ -232,3 +232,109 @@ def test_track_exits_1_when_the_run_fails(tmp_path, capsys):
         "vy=150",
     ]
     assert main(argv) == 1
+
+
+@pytest.mark.gl
+def test_main_job_runs_in_process_with_a_video(tmp_path, monkeypatch, capsys):
+    """`quadmj track --task 2` with its defaults, on a shortened task (and a small video)."""
+    from quadmj import render
+
+    ok, reason = render.gl_available()
+    if not ok:
+        pytest.skip(reason)
+    monkeypatch.chdir(tmp_path)
+    argv = [
+        "track",
+        "--task",
+        "2",
+        "--duration",
+        "3",
+        "--no-ics",
+        "--size",
+        "160x120",
+        "--fps",
+        "10",
+    ]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    video = tmp_path / "videos" / "task2_lqr_mujoco.mp4"
+    assert "videos/task2_lqr_mujoco.mp4" in out
+    info = render.probe_video(video)
+    assert (info["width"], info["height"], info["frames"]) == (160, 120, 30)
+    summary = json.loads((tmp_path / "runs/track-task2-lqr-mujoco/summary.json").read_text())
+    assert summary["files"]["video"] == "videos/task2_lqr_mujoco.mp4"
+    # the render command films the saved run again, and two runs side by side
+    npz = tmp_path / "runs/track-task2-lqr-mujoco/closed_loop.npz"
+    again = tmp_path / "again.mp4"
+    assert (
+        main(
+            ["render", str(npz), "--out", str(again), "--size", "160x120", "--fps", "10", "--quiet"]
+        )
+        == 0
+    )
+    assert render.probe_video(again)["frames"] == 30
+    both = tmp_path / "both.mp4"
+    assert (
+        main(
+            [
+                "render",
+                str(npz),
+                str(npz),
+                "--out",
+                str(both),
+                "--size",
+                "160x120",
+                "--fps",
+                "10",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert render.probe_video(both)["width"] == 320
+
+
+def test_track_without_opengl_carries_on(tmp_path, monkeypatch, capsys):
+    from quadmj import render
+
+    def unavailable(*args, **kwargs):
+        raise render.RenderUnavailable("video rendering is unavailable: no OpenGL (test)")
+
+    monkeypatch.setattr(render, "render_video", unavailable)
+    argv = [
+        "track",
+        "--task",
+        "2",
+        "--duration",
+        "2",
+        "--no-ics",
+        "--out",
+        str(tmp_path),
+        "--video",
+        str(tmp_path / "v.mp4"),
+    ]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert "no OpenGL (test); no video written" in captured.err
+    assert (tmp_path / "closed_loop.npz").exists() and not (tmp_path / "v.mp4").exists()
+    assert "no OpenGL" in json.loads((tmp_path / "summary.json").read_text())["video_error"]
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["render", "/nonexistent/closed_loop.npz"], "closed-loop file not found"),
+        (["render", "BAD"], "cannot read"),
+        (["render", "EMPTY"], "has no t, x array"),
+        (["render", "GOOD", "--size", "161x120"], "even numbers"),
+    ],
+)
+def test_render_bad_input_exits_2(tmp_path, argv, message, capsys):
+    (tmp_path / "bad.npz").write_text("not a zip")
+    np.savez(tmp_path / "empty.npz", y=np.zeros(3))
+    np.savez(tmp_path / "good.npz", t=np.arange(3) * 0.1, x=np.zeros((3, 8)))
+    names = {"BAD": "bad.npz", "EMPTY": "empty.npz", "GOOD": "good.npz"}
+    argv = [str(tmp_path / names[a]) if a in names else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

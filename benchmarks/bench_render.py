@@ -1,0 +1,171 @@
+"""Benchmark: render and encode a 30 s flight to MP4, with shadows off and on.
+
+Usage:
+  python benchmarks/bench_render.py [closed_loop.npz] [--width 640] [--height 480] [--fps 30]
+      [--out DIR] [--shadows off,on]
+
+The npz (optional) holds t [N], x [N, 8] and optionally x_opt, x_ref [N, 8]; without it a
+plausible flight is synthesized: hover at (0, 0), a poly5 move of (xp, yp) to (2, 1) between
+t = 10 s and 20 s with a swinging load (alpha) and roll (theta), hover at (2, 1) until 30 s.
+Prints, per setting: frames, render ms/frame (the time spent producing frames), how long
+the renderer waited for the encoder (pipe writes and the final flush), the encoder's CPU time
+and the share of it that overlapped rendering, total wall time and the file size.
+Target on the 2-core CPU of the CI machine: a 30 s video in <= 10 s wall.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import resource
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from quadmj import render  # before anything imports mujoco: it chooses MUJOCO_GL
+
+
+def poly5(s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """10 s^3 - 15 s^4 + 6 s^5 on s clipped to [0, 1], and its derivative d/ds."""
+    s = np.clip(s, 0.0, 1.0)
+    return 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4
+
+
+def synthetic_flight(duration: float = 30.0, dt: float = 0.01) -> dict:
+    """t [N], x [N, 8], x_ref [N, 8], x_opt [N, 8] (and labels) of a 0 -> (2, 1) transfer."""
+    t = np.arange(0.0, duration + dt / 2, dt)
+    t0, t1 = 10.0, 20.0
+
+    def move(lag: float, swing: float) -> np.ndarray:
+        p, dp = poly5((t - t0 - lag) / (t1 - t0))
+        x = np.zeros((t.size, 8))
+        x[:, 0], x[:, 1] = 2.0 * p, 1.0 * p
+        x[:, 4], x[:, 5] = 2.0 * dp / (t1 - t0), dp / (t1 - t0)
+        s = (t - t0 - lag) / (t1 - t0)
+        envelope = np.where((s > 0) & (s < 1), np.sin(np.pi * np.clip(s, 0, 1)), 0.0)
+        envelope += np.where(s >= 1, np.exp(-4.0 * (s - 1)) * 0.3, 0.0)  # decaying swing
+        x[:, 2] = swing * envelope * np.sin(2 * np.pi * 1.1 * (t - t0))
+        x[:, 3] = -0.6 * swing * envelope * np.sin(2 * np.pi * 0.5 * (t - t0))
+        x[:, 6], x[:, 7] = np.gradient(x[:, 2], t), np.gradient(x[:, 3], t)
+        return x
+
+    return {
+        "t": t,
+        "x": move(0.12, 0.2),
+        "x_opt": move(0.0, 0.15),
+        "x_ref": move(0.0, 0.0),
+        "labels": {"controller": "LQR", "plant": "synthetic"},
+    }
+
+
+def load_flight(path: pathlib.Path) -> dict:
+    with np.load(path) as z:
+        missing = {"t", "x"} - set(z.files)
+        if missing:
+            raise SystemExit(f"{path}: missing keys {sorted(missing)}; it has {z.files}")
+        flight = {k: z[k] for k in ("t", "x", "x_opt", "x_ref") if k in z.files}
+        flight["labels"] = {k: str(z[k]) for k in ("controller", "plant") if k in z.files}
+        return flight
+
+
+def bench(flight: dict, options: render.VideoOptions, out: pathlib.Path) -> dict[str, float]:
+    """Render + encode once; timings [s] and sizes."""
+    frames = render.render_frames(
+        flight["x"],
+        t=flight["t"],
+        x_ref=flight.get("x_ref"),
+        x_opt=flight.get("x_opt"),
+        labels=flight.get("labels"),
+        options=options,
+    )
+    t_render = 0.0
+    t_consumer = 0.0  # between yields: pipe writes to ffmpeg (blocked while it is behind)
+    count = 0
+
+    def timed():
+        nonlocal t_render, t_consumer, count
+        mark = time.perf_counter()
+        try:
+            for frame in frames:
+                now = time.perf_counter()
+                t_render += now - mark
+                yield frame
+                count += 1
+                mark = time.perf_counter()
+                t_consumer += mark - now
+        finally:
+            frames.close()
+
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    render.write_video(out, timed(), fps=options.fps, options=options)
+    wall = time.perf_counter() - start
+    children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    encoder_cpu = (children1.ru_utime - children0.ru_utime) + (
+        children1.ru_stime - children0.ru_stime
+    )
+    tail = wall - t_render - t_consumer  # setup + the encoder finishing after the last frame
+    waited = t_consumer + tail
+    return {
+        "frames": count,
+        "render_ms": 1e3 * t_render / max(count, 1),
+        "waited": waited,
+        "encoder_cpu": encoder_cpu,
+        "overlap": max(0.0, 1.0 - waited / encoder_cpu) if encoder_cpu > 0 else float("nan"),
+        "wall": wall,
+        "size_mb": out.stat().st_size / 1e6,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("npz", nargs="?", type=pathlib.Path, help="closed_loop.npz (optional)")
+    parser.add_argument("--width", type=int, default=640)
+    parser.add_argument("--height", type=int, default=480)
+    parser.add_argument("--fps", type=float, default=30.0)
+    parser.add_argument("--out", type=pathlib.Path, default=None, help="keep the videos here")
+    parser.add_argument("--shadows", default="off,on", help="settings to run (default off,on)")
+    parser.add_argument("--preset", default=None, help="x264 preset (default: VideoOptions')")
+    parser.add_argument(
+        "--crf", type=float, default=None, help="H.264 CRF (default: VideoOptions')"
+    )
+    args = parser.parse_args(argv)
+
+    ok, reason = render.gl_available()
+    if not ok:
+        print(f"cannot benchmark: {reason}", file=sys.stderr)
+        return 1
+    flight = load_flight(args.npz) if args.npz else synthetic_flight()
+    duration = float(flight["t"][-1] - flight["t"][0])
+    source = str(args.npz) if args.npz else "synthetic poly5 flight"
+    print(f"{source}: {duration:g} s, {len(flight['t'])} samples; {reason}")
+    defaults = render.VideoOptions()
+    print(
+        f"{args.width}x{args.height} at {args.fps:g} fps, H.264 yuv420p, preset "
+        f"{args.preset or defaults.preset}, crf {args.crf or defaults.crf:g}"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        outdir = args.out or pathlib.Path(tmp)
+        outdir.mkdir(parents=True, exist_ok=True)
+        for setting in args.shadows.split(","):
+            shadows = setting.strip() == "on"
+            codec = {k: v for k, v in (("preset", args.preset), ("crf", args.crf)) if v is not None}
+            options = render.VideoOptions(
+                width=args.width, height=args.height, fps=args.fps, shadows=shadows, **codec
+            )
+            out = outdir / f"bench_shadows_{'on' if shadows else 'off'}.mp4"
+            r = bench(flight, options, out)
+            verdict = "OK" if r["wall"] <= 10.0 else "over the 10 s budget"
+            print(
+                f"shadows {'on ' if shadows else 'off'}: {r['frames']} frames, "
+                f"render {r['render_ms']:.1f} ms/frame, waited for encoder {r['waited']:.2f} s "
+                f"(encoder CPU {r['encoder_cpu']:.2f} s, {100 * r['overlap']:.0f} % overlapped), "
+                f"total {r['wall']:.2f} s wall [{verdict}], {r['size_mb']:.2f} MB -> {out.name}"
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

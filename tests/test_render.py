@@ -1,0 +1,469 @@
+"""Headless video: frame timing, what the picture shows, atomic MP4 writing, errors.
+
+GL tests (marker ``gl``) skip with the reason from ``gl_available()`` when no OpenGL
+context can be made. Videos are read back with the ffmpeg binary itself (``probe_video``
+and ``decode`` below), not with mediapy.read_video.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import pathlib
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+
+from quadmj import render
+from quadmj.errors import InputError
+from quadmj.twin import load_model
+from quadmj.variants import Mismatch, make_variant
+
+GL_OK, GL_REASON = render.gl_available()
+requires_gl = pytest.mark.skipif(not GL_OK, reason=GL_REASON)
+
+SMALL = render.VideoOptions(width=160, height=120, fps=15.0)
+BARE = render.VideoOptions(width=320, height=240, fps=10.0, show_paths=False, overlay=False)
+
+
+def flight(duration: float = 1.0, dt: float = 0.01, start=(0.0, 0.0), end=(1.0, 0.5)):
+    """t [N], x [N, 8]: a straight move from start to end with a swinging load."""
+    t = np.arange(0.0, duration + dt / 2, dt)
+    s = t / duration
+    x = np.zeros((t.size, 8))
+    x[:, 0] = start[0] + (end[0] - start[0]) * s
+    x[:, 1] = start[1] + (end[1] - start[1]) * s
+    x[:, 2] = 0.3 * np.sin(2 * np.pi * s)
+    x[:, 3] = -0.1 * np.sin(2 * np.pi * s)
+    return t, x
+
+
+def hover(t: np.ndarray, p) -> np.ndarray:
+    x = np.zeros((t.size, 8))
+    x[:, :2] = p
+    return x
+
+
+def decode(path) -> np.ndarray:
+    """All frames [K, H, W, 3] uint8 of a (small) video, decoded by the ffmpeg binary."""
+    info = render.probe_video(path)
+    raw = subprocess.run(
+        [
+            render.ffmpeg_exe(),
+            "-v",
+            "error",
+            "-i",
+            str(path),
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "-",
+        ],
+        capture_output=True,
+        check=True,
+    ).stdout
+    return np.frombuffer(raw, np.uint8).reshape(-1, info["height"], info["width"], 3)
+
+
+def project(model, camera: str, points, width: int, height: int) -> np.ndarray:
+    """Pixel (column, row) [K, 2] of world points [K, 3] through a fixed pinhole camera."""
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    R = data.cam_xmat[cam].reshape(3, 3)  # columns: camera right, up, back
+    d = (np.atleast_2d(points) - data.cam_xpos[cam]) @ R
+    focal = 0.5 * height / np.tan(np.radians(model.cam_fovy[cam]) / 2)
+    return np.column_stack(
+        [width / 2 + focal * d[:, 0] / -d[:, 2], height / 2 - focal * d[:, 1] / -d[:, 2]]
+    )
+
+
+def one_frame(x, t=None, **kw) -> np.ndarray:
+    t = np.array([0.0]) if t is None else t
+    return next(iter(render.render_frames(np.atleast_2d(x), t=t, **kw)))
+
+
+def colour_pixels(img: np.ndarray, rgba, tol: int = 40) -> np.ndarray:
+    """(row, column) [K, 2] of the pixels within tol of a colour."""
+    target = np.asarray(rgba[:3]) * 255
+    close = np.all(np.abs(img.astype(int) - target) < tol, axis=2)
+    return np.argwhere(close)
+
+
+# ----------------------------------------------------------------------------------------
+# Frame timing and options (no GL)
+# ----------------------------------------------------------------------------------------
+
+
+def test_frame_times_convention():
+    ft = render.frame_times(np.linspace(0.0, 2.0, 201), 15)
+    assert ft.size == 31  # floor(2 * 15) + 1: both ends
+    assert ft[0] == 0.0 and ft[-1] == pytest.approx(2.0)
+    np.testing.assert_allclose(np.diff(ft), 1 / 15)
+    # A duration that is not a whole number of frames: the last frame is before the end.
+    ft = render.frame_times(np.array([0.0, 1.99]), 15)
+    assert ft.size == 30 and ft[-1] == pytest.approx(29 / 15)
+    # Round-off in the sample times does not lose the last frame (2.0 s as 20 x 0.1 s).
+    t = np.cumsum(np.full(21, 0.1)) - 0.1
+    assert t[-1] != 2.0 and render.frame_times(t, 30).size == 61
+    assert np.all(render.frame_times(t, 30) <= t[-1])
+    # Time starts at t[0]; one sample gives one frame.
+    np.testing.assert_allclose(render.frame_times(np.array([5.0, 5.5]), 4), [5, 5.25, 5.5])
+    assert render.frame_times(np.array([3.0]), 30).tolist() == [3.0]
+
+
+@pytest.mark.parametrize("fps", [0, -1.0, float("nan"), "30"])
+def test_frame_times_rejects_bad_fps(fps):
+    with pytest.raises(InputError, match="fps must be a positive number"):
+        render.frame_times(np.array([0.0, 1.0]), fps)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"width": 161}, r"VideoOptions\.width must be a positive even integer"),
+        ({"height": 0}, r"VideoOptions\.height must be a positive even integer"),
+        ({"width": 640.0}, r"VideoOptions\.width"),
+        ({"fps": 0.0}, r"VideoOptions\.fps must be a positive number"),
+        ({"camera": ""}, r"VideoOptions\.camera must be a camera name"),
+        ({"shadows": 1}, r"VideoOptions\.shadows must be True or False"),
+        ({"crf": 60}, r"VideoOptions\.crf must be a number in 0\.\.51"),
+        ({"preset": "turbo"}, r"VideoOptions\.preset must be one of ultrafast"),
+        ({"antialias": -1}, r"VideoOptions\.antialias"),
+    ],
+)
+def test_video_options_are_validated(kwargs, message):
+    with pytest.raises(InputError, match=message):
+        render.VideoOptions(**kwargs)
+
+
+def test_video_options_are_frozen_and_keyword_only():
+    opts = render.VideoOptions()
+    assert opts.shadows is False  # the default that keeps a 30 s video under 10 s here
+    with pytest.raises(AttributeError):
+        opts.fps = 10.0  # type: ignore[misc]
+    with pytest.raises(TypeError):
+        render.VideoOptions(640, 480)  # type: ignore[misc]
+
+
+# ----------------------------------------------------------------------------------------
+# Bad input (checked before any GL is needed)
+# ----------------------------------------------------------------------------------------
+
+T, X = flight()
+NO_JOINTS = mujoco.MjModel.from_xml_string(
+    "<mujoco><worldbody><camera name='side'/><geom size='0.1'/></worldbody></mujoco>"
+)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"x": X[:, :7]}, r"x must be an array \[N, 8\] of states .* got shape \(101, 7\)"),
+        ({"x": X[0]}, r"x must be an array \[N, 8\]"),
+        ({"t": T[:-1]}, r"t must be an array \[N\] = \[101\] of times \[s\], got shape \(100,\)"),
+        ({"t": T[::-1]}, r"t must be strictly increasing, got t\[0\] = 1 and t\[1\] = 0\.99"),
+        ({"t": np.where(T == T[5], np.nan, T)}, r"t must be finite, .* index 5"),
+        ({"x": np.where(np.arange(101)[:, None] == 7, np.inf, X)}, r"x must be finite, .* 7"),
+        ({"x_ref": X[:50]}, r"x_ref must be an array \[N, 8\] = \[101, 8\] like x"),
+        ({"x_opt": X[:, :2]}, r"x_opt must be an array \[N, 8\]"),
+        ({"x": "states"}, r"x must be a numeric array, got str"),
+        ({"labels": ["LQR"]}, r"labels must be a dict"),
+        ({"model": NO_JOINTS}, r"the model has no joint named 'xp'"),
+        ({"model": "quadrotor_load.xml"}, r"model must be a mujoco\.MjModel or None, got str"),
+        (
+            {"options": render.VideoOptions(camera="top")},
+            r"no camera named 'top' \(it has: side, track\)",
+        ),
+        ({"options": {"fps": 10}}, r"options must be a VideoOptions, got dict"),
+    ],
+)
+def test_render_frames_rejects_bad_input(kwargs, message):
+    args = {"x": X, "t": T, **kwargs}
+    x = args.pop("x")
+    with pytest.raises(InputError, match=message):
+        render.render_frames(x, **args)
+
+
+def test_bad_output_paths(tmp_path, monkeypatch):
+    with pytest.raises(InputError, match=r"output directory .*missing.* does not exist"):
+        render.render_video(tmp_path / "missing" / "a.mp4", X, t=T, options=SMALL)
+    with pytest.raises(InputError, match=r"must end in \.mp4"):
+        render.render_video(tmp_path / "a.avi", X, t=T, options=SMALL)
+    (tmp_path / "dir.mp4").mkdir()
+    with pytest.raises(InputError, match=r"is a directory"):
+        render.render_video(tmp_path / "dir.mp4", X, t=T, options=SMALL)
+    # Permissions do not bind root, so the "not writable" branch is forced here.
+    monkeypatch.setattr(render.os, "access", lambda *args, **kwargs: False)
+    with pytest.raises(InputError, match=r"output directory .* is not writable"):
+        render.render_video(tmp_path / "a.mp4", X, t=T, options=SMALL)
+
+
+def test_no_opengl_raises_render_unavailable(monkeypatch):
+    monkeypatch.setattr(render, "_gl_status", (False, "no DISPLAY, no usable EGL"))
+    with pytest.raises(render.RenderUnavailable) as err:
+        render.render_frames(X, t=T, options=SMALL)
+    message = str(err.value)
+    assert "\n" not in message
+    assert message == "video rendering is unavailable: no DISPLAY, no usable EGL"
+
+
+def test_gl_available_is_cached():
+    assert render.gl_available() is render.gl_available()
+    ok, reason = render.gl_available()
+    assert isinstance(ok, bool) and reason
+
+
+@pytest.mark.parametrize(
+    ("env", "expected"),
+    [({"MUJOCO_GL": "osmesa"}, "osmesa"), ({}, "egl")],
+)
+def test_select_gl_backend_in_a_fresh_process(env, expected):
+    if expected == "egl" and not (GL_OK and os.environ.get("MUJOCO_GL") == "egl"):
+        pytest.skip("EGL is not this machine's backend")
+    clean = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    code = (
+        "import os, sys; from quadmj import render; "
+        "assert 'mujoco' not in sys.modules; "
+        "print(render.select_gl_backend(), os.environ.get('MUJOCO_GL'))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], env={**clean, **env}, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == [expected, expected]  # chosen, and set for mujoco
+
+
+# ----------------------------------------------------------------------------------------
+# Encoding (ffmpeg, no GL)
+# ----------------------------------------------------------------------------------------
+
+
+def synthetic_frames(n: int, h: int = 48, w: int = 64):
+    for k in range(n):
+        img = np.full((h, w, 3), 40, np.uint8)
+        img[:, (k * 3) % w] = 250  # a moving bar
+        yield img
+
+
+def test_write_video_encodes_h264_mp4(tmp_path):
+    out = render.write_video(tmp_path / "bars.mp4", synthetic_frames(12), fps=12.0)
+    assert out == tmp_path / "bars.mp4"
+    info = render.probe_video(out)
+    assert info == {
+        "width": 64, "height": 48, "fps": 12.0, "frames": 12, "codec": "h264",
+        "pix_fmt": "yuv420p",
+    }  # fmt: skip
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bars.mp4"]
+
+
+@pytest.mark.parametrize("exc", [KeyboardInterrupt, RuntimeError])
+def test_interrupted_write_leaves_no_file(tmp_path, exc):
+    def frames():
+        yield from synthetic_frames(5)
+        raise exc("stop")
+
+    with pytest.raises(exc):
+        render.write_video(tmp_path / "cut.mp4", frames(), fps=10.0)
+    assert list(tmp_path.iterdir()) == []  # neither the video nor its .partial file
+
+
+def test_interrupted_write_keeps_the_previous_video(tmp_path):
+    old = render.write_video(tmp_path / "v.mp4", synthetic_frames(3), fps=10.0)
+    before = old.read_bytes()
+
+    def frames():
+        yield from synthetic_frames(4)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        render.write_video(old, frames(), fps=10.0)
+    assert old.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["v.mp4"]
+
+
+def test_write_video_rejects_bad_frames(tmp_path):
+    with pytest.raises(InputError, match="got no frames"):
+        render.write_video(tmp_path / "a.mp4", iter([]), fps=10.0)
+    with pytest.raises(InputError, match=r"even sizes for yuv420p, got 63x48"):
+        render.write_video(tmp_path / "a.mp4", synthetic_frames(2, w=63), fps=10.0)
+    with pytest.raises(InputError, match=r"uint8 arrays \[H, W, 3\], got float64"):
+        render.write_video(tmp_path / "a.mp4", [np.zeros((4, 4, 3))], fps=10.0)
+    with pytest.raises(ValueError, match="do not match"):  # mediapy: a frame of another size
+        render.write_video(
+            tmp_path / "a.mp4", [*synthetic_frames(2), *synthetic_frames(1, h=32)], fps=10.0
+        )
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_probe_video_rejects_non_videos(tmp_path):
+    (tmp_path / "x.mp4").write_bytes(b"not a video")
+    with pytest.raises(InputError, match="no readable video stream"):
+        render.probe_video(tmp_path / "x.mp4")
+    with pytest.raises(InputError, match="no video file"):
+        render.probe_video(tmp_path / "none.mp4")
+
+
+# ----------------------------------------------------------------------------------------
+# Rendering (GL)
+# ----------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def twin_model():
+    return load_model()
+
+
+@pytest.mark.gl
+@requires_gl
+def test_rendered_video_has_expected_frames_size_and_fps(tmp_path):
+    t, x = flight(duration=1.2)
+    calls = []
+    out = render.render_video(
+        tmp_path / "flight.mp4",
+        x,
+        t=t,
+        x_ref=hover(t, (1.0, 0.5)),
+        x_opt=x,
+        labels={"controller": "LQR", "plant": "MuJoCo"},
+        options=SMALL,
+        progress=lambda k, n: calls.append((k, n)),
+    )
+    n = render.frame_times(t, SMALL.fps).size
+    assert n == 19  # floor(1.2 * 15) + 1
+    assert render.probe_video(out) == {
+        "width": 160, "height": 120, "fps": 15.0, "frames": n, "codec": "h264",
+        "pix_fmt": "yuv420p",
+    }  # fmt: skip
+    assert calls == [(k, n) for k in range(1, n + 1)]
+    frames = decode(out)
+    assert frames.shape == (n, 120, 160, 3)
+    assert np.abs(frames[0].astype(int) - frames[-1]).mean() > 0.5  # the drone moved
+
+
+@pytest.mark.gl
+@requires_gl
+def test_frames_follow_simulation_time_not_samples(twin_model):
+    t, x = flight(duration=1.0, dt=0.002)  # 501 physics samples
+    frames = list(render.render_frames(x, t=t, options=BARE))
+    assert len(frames) == 11  # at 10 fps
+    assert all(f.shape == (240, 320, 3) and f.dtype == np.uint8 for f in frames)
+    diffs = [np.abs(a.astype(int) - b).sum() for a, b in itertools.pairwise(frames)]
+    assert min(diffs) > 0  # every frame shows a new state
+    # Frame 5 shows t = 0.5 s: the same picture as the state at 0.5 s rendered alone.
+    alone = one_frame(x[250], options=BARE, model=twin_model)
+    np.testing.assert_array_equal(frames[5], alone)
+
+
+@pytest.mark.gl
+@requires_gl
+@pytest.mark.parametrize("p", [(0.0, 0.0), (2.0, 1.0), (1.0, -0.2)])
+def test_drone_is_where_the_camera_projects_it(twin_model, p):
+    W, H = BARE.width, BARE.height
+    state = np.zeros(8)
+    state[:2] = p
+    away = np.zeros(8)
+    away[:2] = (40.0, 30.0)  # far out of the view
+    with_drone = one_frame(state, options=BARE, model=twin_model).astype(int)
+    without = one_frame(away, options=BARE, model=twin_model).astype(int)
+    changed = np.argwhere(np.abs(with_drone - without).sum(axis=2) > 30)  # (row, col)
+    assert len(changed) > 20, "the drone is not visible"
+    col, row = project(twin_model, "side", [p[0], 0.0, p[1]], W, H)[0]
+    assert 0 <= col < W and 0 <= row < H, "the side camera does not frame this point"
+    # The drone body (0.1 m wide, ~12 px here) and its load (0.2 m below) are the change.
+    load_col, load_row = project(twin_model, "side", [p[0], 0.0, p[1] - 0.2], W, H)[0]
+    near_drone = np.hypot(changed[:, 1] - col, changed[:, 0] - row) < 12
+    near_load = np.hypot(changed[:, 1] - load_col, changed[:, 0] - load_row) < 6
+    near_link = (
+        (np.abs(changed[:, 1] - col) < 5) & (changed[:, 0] > row) & (changed[:, 0] < load_row + 6)
+    )
+    assert np.mean(near_drone | near_load | near_link) > 0.95
+    assert near_drone.sum() > 10 and near_load.sum() > 3
+
+
+@pytest.mark.gl
+@requires_gl
+def test_paths_and_target_marker_are_drawn(twin_model):
+    t, x = flight(duration=1.0)
+    target = (1.6, 0.8)  # the reference hovers away from the flight
+    opts = render.VideoOptions(width=320, height=240, fps=10.0, overlay=False)
+    plain = one_frame(x[:1], t=t[:1], options=opts, model=twin_model)
+    kw = {"options": opts, "model": twin_model}
+    drawn = next(iter(render.render_frames(x, t=t, x_ref=hover(t, target), x_opt=x, **kw)))
+    assert colour_pixels(plain, render._RGBA_REF).size == 0
+    assert colour_pixels(plain, render._RGBA_OPT).size == 0
+    # The reference is a point: its only magenta is the marker ring, centred on the target.
+    ring = colour_pixels(drawn, render._RGBA_REF)
+    assert len(ring) > 20
+    col, row = project(twin_model, "side", [target[0], 0.0, target[1]], 320, 240)[0]
+    assert abs(ring[:, 1].mean() - col) < 2 and abs(ring[:, 0].mean() - row) < 2
+    # The optimal path runs along the whole flight: green from its start to its end.
+    green = colour_pixels(drawn, render._RGBA_OPT)
+    ends = project(twin_model, "side", [[0.0, 0.0, 0.0], [1.0, 0.0, 0.5]], 320, 240)
+    assert green[:, 1].min() < ends[0, 0] + 4 and green[:, 1].max() > ends[1, 0] - 4
+
+
+@pytest.mark.gl
+@requires_gl
+def test_overlay_draws_text_box_and_legend(twin_model):
+    t, x = flight(duration=1.0)
+    base = render.VideoOptions(width=320, height=240, fps=10.0)
+    kw = {"t": t, "x_ref": x, "x_opt": x, "model": twin_model, "labels": {"controller": "MPC"}}
+    on = next(iter(render.render_frames(x, options=base, **kw))).astype(int)
+    off_opts = render.VideoOptions(width=320, height=240, fps=10.0, overlay=False)
+    off = next(iter(render.render_frames(x, options=off_opts, **kw))).astype(int)
+    diff = np.abs(on - off).sum(axis=2) > 30
+    assert diff[:40, :120].mean() > 0.2  # the text box, top left
+    assert diff[-40:, -100:].mean() > 0.2  # the legend, bottom right
+    assert diff[90:150, :180].mean() == 0  # nothing between them
+
+
+@pytest.mark.gl
+@requires_gl
+def test_interrupted_render_leaves_no_file(tmp_path):
+    t, x = flight(duration=1.0)
+
+    def stop(k, n):
+        if k == 4:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        render.render_video(tmp_path / "cut.mp4", x, t=t, options=SMALL, progress=stop)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.gl
+@requires_gl
+def test_side_by_side_combines_panels_and_holds_the_shorter(tmp_path):
+    t1, x1 = flight(duration=1.0)
+    t2, x2 = flight(duration=0.5, end=(0.5, 0.25))
+    longer_link = make_variant(Mismatch(link_length=1.5))
+    runs = [
+        {"x": x1, "t": t1, "x_ref": x1, "labels": {"controller": "LQR"}},
+        {"x": x2, "t": t2, "x_opt": x2, "labels": {"plant": "long link"}, "model": longer_link},
+    ]
+    opts = render.VideoOptions(width=160, height=120, fps=10.0)
+    out = render.render_side_by_side(tmp_path / "sbs.mp4", runs, options=opts)
+    info = render.probe_video(out)
+    assert (info["width"], info["height"], info["frames"]) == (320, 120, 11)
+    frames = decode(out).astype(int)
+    left, right = frames[:, :, :160], frames[:, :, 160:]
+    assert np.abs(left[-1] - left[5]).mean() > 0.5  # the 1 s flight still moves
+    assert np.abs(right[-1] - right[5]).mean() < 0.5  # the 0.5 s flight holds its last frame
+    assert np.abs(right[5] - right[0]).mean() > 0.5
+
+
+def test_side_by_side_rejects_bad_runs(tmp_path):
+    with pytest.raises(InputError, match="non-empty sequence"):
+        render.render_side_by_side(tmp_path / "a.mp4", [], options=SMALL)
+    with pytest.raises(InputError, match=r"runs\[0\] has unknown keys \['xref'\]"):
+        render.render_side_by_side(tmp_path / "a.mp4", [{"x": X, "t": T, "xref": X}])
+    with pytest.raises(InputError, match=r"runs\[1\]: t must be strictly increasing"):
+        render.render_side_by_side(
+            tmp_path / "a.mp4", [{"x": X, "t": T}, {"x": X, "t": T[::-1]}], options=SMALL
+        )
+    assert list(pathlib.Path(tmp_path).iterdir()) == []
