@@ -100,39 +100,15 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     return EXIT_OK if res.converged else EXIT_FAILED
 
 
-def _parse_mismatch(text: str | None):
-    from quadmj.errors import InputError
-    from quadmj.variants import Mismatch
-
-    if not text:
-        return Mismatch()
-    fields = {}
-    for part in text.replace(";", ",").split(","):
-        if not part.strip():
-            continue
-        key, sep, value = part.partition("=")
-        if not sep:
-            raise InputError(f"--mismatch expects NAME=VALUE[,NAME=VALUE...], got {text!r}")
-        key = key.strip()
-        if key not in Mismatch.__dataclass_fields__:
-            raise InputError(
-                f"unknown mismatch {key!r}; valid: {', '.join(Mismatch.__dataclass_fields__)}"
-            )
-        try:
-            fields[key] = int(value) if key == "seed" else float(value)
-        except ValueError:
-            raise InputError(f"--mismatch {key} must be a number, got {value!r}") from None
-    return Mismatch(**fields)
-
-
 def _track_settings(args: argparse.Namespace):
     from quadmj.mpc import MPCSettings
     from quadmj.runs import DEFAULT_ICS, TrackSettings
     from quadmj.sim import Scenario
+    from quadmj.variants import Mismatch
 
     scenario = Scenario(
         perturb=args.perturb if args.perturb is not None else {"alpha": 0.3, "theta": 0.25},
-        mismatch=_parse_mismatch(args.mismatch),
+        mismatch=Mismatch.parse(args.mismatch),
         noise_std=args.noise,
         seed=args.seed,
     )

@@ -16,7 +16,28 @@ import numpy as np
 
 from quadmj.errors import InputError
 
-__all__ = ["atomic_path", "ensure_dir", "save_json", "save_npz", "to_jsonable"]
+__all__ = [
+    "atomic_path",
+    "ensure_dir",
+    "parse_pairs",
+    "save_json",
+    "save_npz",
+    "to_jsonable",
+]
+
+
+def parse_pairs(text: str, what: str) -> dict[str, str]:
+    """``"a=1, b=2"`` -> {"a": "1", "b": "2"} (commas or semicolons between pairs); an
+    InputError naming ``what`` when a pair has no '='."""
+    pairs = {}
+    for part in text.replace(";", ",").split(","):
+        if not part.strip():
+            continue
+        key, sep, value = part.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"{what} must be NAME=VALUE[,NAME=VALUE...], got {text!r}")
+        pairs[key.strip()] = value.strip()
+    return pairs
 
 
 def ensure_dir(path: str | os.PathLike) -> pathlib.Path:

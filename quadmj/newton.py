@@ -332,30 +332,24 @@ def solve(
             return finish(
                 Status.DIVERGED, f"non-finite descent direction at iteration {k}", k, None
             )
+        stop = None
         if -dJ <= opts.rtol * J:
-            log.append(
-                IterationLog(k, J, grad_norm, dJ, du_norm, 0.0, (), tau, time.perf_counter() - t_it)
-            )
-            if callback:
-                callback(log[-1])
-            return finish(
+            stop = (
                 Status.CONVERGED,
                 f"converged: -dJ = {-dJ:.3g} <= rtol * J after {k} iterations",
-                k,
-                K.copy(),
             )
-        if k == opts.max_iterations:
+        elif k == opts.max_iterations:
+            stop = (
+                Status.MAX_ITERATIONS,
+                f"not converged in {k} iterations (-dJ / J = {-dJ / J:.3g} > rtol = {opts.rtol:g})",
+            )
+        if stop is not None:
             log.append(
                 IterationLog(k, J, grad_norm, dJ, du_norm, 0.0, (), tau, time.perf_counter() - t_it)
             )
             if callback:
                 callback(log[-1])
-            return finish(
-                Status.MAX_ITERATIONS,
-                f"not converged in {k} iterations (-dJ / J = {-dJ / J:.3g} > rtol = {opts.rtol:g})",
-                k,
-                K.copy(),
-            )
+            return finish(*stop, k, K.copy())
         # Armijo backtracking on the closed-loop update.
         gamma, trials, accepted = opts.gamma0, [], None
         for _ in range(opts.max_trials):

@@ -26,6 +26,7 @@ import mujoco
 import numpy as np
 
 from quadmj.errors import InputError
+from quadmj.io import parse_pairs
 from quadmj.model import NX, STATE_NAMES, check_dt, rollout_into
 from quadmj.params import Params
 from quadmj.twin import TwinMap, load_model
@@ -128,17 +129,12 @@ def parse_perturbation(spec: str | Mapping[str, float] | None) -> dict[str, floa
         return {}
     if isinstance(spec, str):
         items = {}
-        for part in spec.replace(";", ",").split(","):
-            if not part.strip():
-                continue
-            key, sep, value = part.partition("=")
-            if not sep:
-                raise InputError(f"perturbation must be NAME=VALUE[,NAME=VALUE...], got {spec!r}")
+        for key, value in parse_pairs(spec, "perturbation").items():
             try:
-                items[key.strip()] = float(value)
+                items[key] = float(value)
             except ValueError:
                 raise InputError(
-                    f"perturbation value for {key.strip()!r} must be a number, got {value!r}"
+                    f"perturbation value for {key!r} must be a number, got {value!r}"
                 ) from None
         spec = items
     out = {}

@@ -26,6 +26,7 @@ import mujoco
 import numpy as np
 
 from quadmj.errors import InputError
+from quadmj.io import parse_pairs
 from quadmj.twin import DEFAULT_ACTUATORS, DEFAULT_JOINTS, load_spec
 
 __all__ = ["AIR_DENSITY", "Mismatch", "make_variant"]
@@ -103,6 +104,21 @@ class Mismatch:
             weights = np.array([0.6, 0.3, 0.1])
             speed += self.gust * float(np.sum(weights * np.sin(2 * np.pi * t / periods + phases)))
         return np.array([speed, 0.0, 0.0])
+
+    @classmethod
+    def parse(cls, text: str | None) -> Mismatch:
+        """``"load_mass=1.3, wind=2, air_density=1.204"`` -> Mismatch (the CLI's syntax)."""
+        fields: dict = {}
+        for key, value in parse_pairs(text or "", "mismatch").items():
+            if key not in cls.__dataclass_fields__:
+                raise InputError(
+                    f"unknown mismatch {key!r}; valid: {', '.join(cls.__dataclass_fields__)}"
+                )
+            try:
+                fields[key] = int(value) if key == "seed" else float(value)
+            except ValueError:
+                raise InputError(f"mismatch {key} must be a number, got {value!r}") from None
+        return cls(**fields)
 
     def describe(self) -> str:
         """The non-nominal fields, e.g. ``'load_mass=1.3, link_length=1.2'`` (or 'nominal')."""

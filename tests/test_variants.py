@@ -105,3 +105,15 @@ def test_actuator_lag_filters_thrust():
 def test_mismatch_validation(kwargs, match):
     with pytest.raises(InputError, match=match):
         Mismatch(**kwargs)
+
+
+def test_mismatch_parses_the_cli_syntax():
+    mm = Mismatch.parse("load_mass=1.3; air_density=1.204, wind=2, seed=4")
+    assert (mm.load_mass, mm.air_density, mm.wind, mm.seed) == (1.3, 1.204, 2.0, 4)
+    assert Mismatch.parse("") == Mismatch() and Mismatch.parse(None) == Mismatch()
+    with pytest.raises(InputError, match="unknown mismatch 'mass'; valid: load_mass"):
+        Mismatch.parse("mass=2")
+    with pytest.raises(InputError, match="mismatch must be NAME=VALUE"):
+        Mismatch.parse("load_mass")
+    with pytest.raises(InputError, match="load_mass must be a number"):
+        Mismatch.parse("load_mass=heavy")
