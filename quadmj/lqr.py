@@ -48,6 +48,7 @@ def riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
     H = np.empty((m, m))
     G = np.empty((m, n))
     h = np.empty(m)
+    W = np.empty((m, n + 1))
     Lc = np.zeros((m, m))
     P[T] = QT
     p[T] = qT
@@ -96,29 +97,27 @@ def riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
                     Lc[i, i] = np.sqrt(acc)
                 else:
                     Lc[i, j] = acc / Lc[j, j]
-        # K = -H^-1 G, sigma = -H^-1 h (forward then backward substitution)
-        Kt, st = K[t], sigma[t]
-        for j in range(n + 1):
-            for i in range(m):  # solve Lc y = rhs
-                acc = G[i, j] if j < n else h[i]
-                for k in range(i):
-                    acc -= Lc[i, k] * (Kt[k, j] if j < n else st[k])
-                if j < n:
-                    Kt[i, j] = acc / Lc[i, i]
-                else:
-                    st[i] = acc / Lc[i, i]
-            for i in range(m - 1, -1, -1):  # solve Lc' z = y
-                acc = Kt[i, j] if j < n else st[i]
-                for k in range(i + 1, m):
-                    acc -= Lc[k, i] * (Kt[k, j] if j < n else st[k])
-                if j < n:
-                    Kt[i, j] = acc / Lc[i, i]
-                else:
-                    st[i] = acc / Lc[i, i]
+        # [K | sigma] = -H^-1 [G | h]: forward then backward substitution on W = [G | h]
         for i in range(m):
             for j in range(n):
-                Kt[i, j] = -Kt[i, j]
-            st[i] = -st[i]
+                W[i, j] = G[i, j]
+            W[i, n] = h[i]
+        for j in range(n + 1):
+            for i in range(m):  # Lc y = w
+                acc = W[i, j]
+                for k in range(i):
+                    acc -= Lc[i, k] * W[k, j]
+                W[i, j] = acc / Lc[i, i]
+            for i in range(m - 1, -1, -1):  # Lc' z = y
+                acc = W[i, j]
+                for k in range(i + 1, m):
+                    acc -= Lc[k, i] * W[k, j]
+                W[i, j] = acc / Lc[i, i]
+        Kt, st = K[t], sigma[t]
+        for i in range(m):
+            for j in range(n):
+                Kt[i, j] = -W[i, j]
+            st[i] = -W[i, n]
         # P = Q + A' P+ A + G' K ; p = q + A' p+ + G' sigma
         Pt, pt = P[t], p[t]
         for i in range(n):
