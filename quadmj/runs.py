@@ -387,7 +387,7 @@ def track(
     import time
 
     from quadmj.metrics import tracking_metrics
-    from quadmj.sim import run_closed_loop
+    from quadmj.sim import hold_last, run_closed_loop
     from quadmj.tracking import TrackingWeights, design_tracking
 
     settings = settings or TrackSettings()
@@ -476,8 +476,8 @@ def track(
         "x_meas": cl.x_meas,
         "x_opt": cl.x_opt,
         "u_opt": cl.u_opt,
-        "x_ref": _hold(problem.reference.x, n),
-        "u_ref": _hold(problem.reference.u, max(n - 1, 0)),
+        "x_ref": hold_last(problem.reference.x, n),
+        "u_ref": hold_last(problem.reference.u, max(n - 1, 0)),
         "dt": np.float64(task.dt),
         "controller": np.array(cl.controller),
         "plant": np.array(cl.plant),
@@ -486,7 +486,7 @@ def track(
         "mismatch": np.array(json.dumps(dataclasses.asdict(scenario.mismatch))),
         "model_path": np.array(str(settings.model_path or "")),
         "ic_labels": np.array([_ic_label(ic) for ic, _, _ in ic_runs]),
-        "ic_errors": np.array([_hold(c.error, n) for _, c, _ in ic_runs]).reshape(
+        "ic_errors": np.array([hold_last(c.error, n) for _, c, _ in ic_runs]).reshape(
             len(ic_runs), n, 8
         ),
     }
@@ -539,6 +539,7 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
     """The video of a tracking run: the flown trajectory in the plant's model (the shipped
     twin for the model plant), with the desired and the optimal paths."""
     from quadmj import render
+    from quadmj.sim import hold_last
 
     cl = run.closed_loop
     n = len(cl.t)
@@ -554,7 +555,7 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
             cl.x,
             t=cl.t,
             model=plant_model,
-            x_ref=_hold(run.problem.reference.x, n),
+            x_ref=hold_last(run.problem.reference.x, n),
             x_opt=cl.x_opt,
             labels=_labels(cl.controller, cl.plant, run.settings),
             options=options or render.VideoOptions(),
@@ -648,12 +649,6 @@ def _perturbed(x0, perturb) -> np.ndarray:
 
 def _ic_label(ic: dict) -> str:
     return ", ".join(f"{k}0 {v:+g}" for k, v in ic.items()) or "unperturbed"
-
-
-def _hold(a: np.ndarray, n: int) -> np.ndarray:
-    if n <= len(a):
-        return a[:n]
-    return np.concatenate([a, np.repeat(a[-1:], n - len(a), 0)])
 
 
 def write_track_plots(out: pathlib.Path, run: TrackRun) -> dict[str, pathlib.Path]:

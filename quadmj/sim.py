@@ -37,6 +37,7 @@ __all__ = [
     "ModelPlant",
     "MujocoPlant",
     "Scenario",
+    "hold_last",
     "parse_perturbation",
     "run_closed_loop",
 ]
@@ -272,8 +273,8 @@ def run_closed_loop(
         progress(steps, steps)
     dt = plant.dt
     n = done + 1
-    ref_x = _extend(x_opt, n)
-    ref_u = _extend(u_opt, max(n - 1, 0))
+    ref_x = hold_last(x_opt, n)
+    ref_u = hold_last(u_opt, max(n - 1, 0))
     return ClosedLoop(
         t=np.arange(n) * dt,
         x=X[:n],
@@ -290,7 +291,7 @@ def run_closed_loop(
     )
 
 
-def _extend(a: np.ndarray, n: int) -> np.ndarray:
+def hold_last(a: np.ndarray, n: int) -> np.ndarray:
     """The first n rows of a, holding its last row beyond its end."""
     if n <= len(a):
         return a[:n]
