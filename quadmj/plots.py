@@ -248,9 +248,26 @@ def plot_inputs(path, t, u, u_opt, *, lower=None, upper=None, title: str) -> pat
     for j, ax in enumerate(axes):
         ax.plot(tt, u_opt[: len(u), j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
         ax.plot(tt, u[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
+        lo, hi = float(np.min(u[:, j], initial=np.inf)), float(np.max(u[:, j], initial=-np.inf))
+        span = max(hi - lo, 1e-6)
+        far = []
         for bound in (lower, upper):
-            if bound is not None and np.isfinite(bound[j]):
+            if bound is None or not np.isfinite(bound[j]):
+                continue
+            if lo - 3 * span <= bound[j] <= hi + 3 * span:  # near the data: draw it
                 ax.axhline(bound[j], color=_COLORS["bound"], ls=":", lw=1.2)
+            else:
+                far.append(f"{bound[j]:g}")
+        if far:  # a bound far off the data would flatten the curves: say it instead
+            ax.text(
+                0.01,
+                0.95,
+                f"bounds {', '.join(far)} {INPUT_UNITS[j]} (off scale)",
+                transform=ax.transAxes,
+                va="top",
+                fontsize=8,
+                color=_COLORS["bound"],
+            )
         _label(ax, 8 + j)
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel("t [s]")

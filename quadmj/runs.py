@@ -656,7 +656,8 @@ def write_track_plots(out: pathlib.Path, run: TrackRun) -> dict[str, pathlib.Pat
     from quadmj import plots
 
     cl, st = run.closed_loop, run.settings
-    label = f"{cl.controller.upper()} on {cl.plant}"
+    names = _labels(cl.controller, cl.plant)
+    label = f"{names['controller']} in {names['plant']}"
     main_label = _ic_label(dict(st.scenario.perturb))
     errors = {main_label: cl.error}
     for ic, c, _ in run.ic_runs:
