@@ -2,13 +2,16 @@
 
 Usage:
   python benchmarks/bench_render.py [closed_loop.npz] [--width 640] [--height 480] [--fps 30]
-      [--out DIR] [--shadows off,on]
+      [--out DIR] [--shadows off,on] [--inset on] [--repeat 1]
 
 The npz (optional) holds t [N], x [N, 8] and optionally x_opt, x_ref [N, 8]; without it a
 plausible flight is synthesized: hover at (0, 0), a poly5 move of (xp, yp) to (2, 1) between
 t = 10 s and 20 s with a swinging load (alpha) and roll (theta), hover at (2, 1) until 30 s.
-Prints, per setting: frames, render ms/frame (the time spent producing frames), how long
-the renderer waited for the encoder (pipe writes and the final flush), the encoder's CPU time
+Settings: each of --shadows times each of --inset (the close-up; ``--inset off,on`` measures
+what it costs), the whole list run --repeat times in turn, so that a slow spell of a shared
+machine hits every setting alike (then the median, min and max wall time of each follow).
+Prints, per run: frames, render ms/frame (the time spent producing frames), how long the
+renderer waited for the encoder (pipe writes and the final flush), the encoder's CPU time
 and the share of it that overlapped rendering, total wall time and the file size.
 Target on the 2-core CPU of the CI machine: a 30 s video in <= 10 s wall.
 """
@@ -127,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fps", type=float, default=30.0)
     parser.add_argument("--out", type=pathlib.Path, default=None, help="keep the videos here")
     parser.add_argument("--shadows", default="off,on", help="settings to run (default off,on)")
+    parser.add_argument("--inset", default="on", help="close-up settings to run (default on)")
+    parser.add_argument("--repeat", type=int, default=1, help="runs of each setting (default 1)")
     parser.add_argument("--preset", default=None, help="x264 preset (default: VideoOptions')")
     parser.add_argument(
         "--crf", type=float, default=None, help="H.264 CRF (default: VideoOptions')"
@@ -149,22 +154,45 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         outdir = args.out or pathlib.Path(tmp)
         outdir.mkdir(parents=True, exist_ok=True)
-        for setting in args.shadows.split(","):
-            shadows = setting.strip() == "on"
-            codec = {k: v for k, v in (("preset", args.preset), ("crf", args.crf)) if v is not None}
-            options = render.VideoOptions(
-                width=args.width, height=args.height, fps=args.fps, shadows=shadows, **codec
-            )
-            out = outdir / f"bench_shadows_{'on' if shadows else 'off'}.mp4"
-            r = bench(flight, options, out)
-            verdict = "OK" if r["wall"] <= 10.0 else "over the 10 s budget"
-            print(
-                f"shadows {'on ' if shadows else 'off'}: {r['frames']} frames, "
-                f"render {r['render_ms']:.1f} ms/frame, waited for encoder {r['waited']:.2f} s "
-                f"(encoder CPU {r['encoder_cpu']:.2f} s, {100 * r['overlap']:.0f} % overlapped), "
-                f"total {r['wall']:.2f} s wall [{verdict}], {r['size_mb']:.2f} MB -> {out.name}"
-            )
+        codec = {k: v for k, v in (("preset", args.preset), ("crf", args.crf)) if v is not None}
+        settings = [
+            (s.strip() == "on", i.strip() == "on")
+            for s in args.shadows.split(",")
+            for i in args.inset.split(",")
+        ]
+        walls: dict[tuple[bool, bool], list[float]] = {key: [] for key in settings}
+        for _ in range(max(1, args.repeat)):
+            for shadows, inset in settings:
+                options = render.VideoOptions(
+                    width=args.width,
+                    height=args.height,
+                    fps=args.fps,
+                    shadows=shadows,
+                    inset=inset,
+                    **codec,
+                )
+                name = f"shadows {_on(shadows):3}, inset {_on(inset):3}"
+                out = outdir / f"bench_shadows_{_on(shadows)}_inset_{_on(inset)}.mp4"
+                r = bench(flight, options, out)
+                walls[shadows, inset].append(r["wall"])
+                verdict = "OK" if r["wall"] <= 10.0 else "over the 10 s budget"
+                print(
+                    f"{name}: {r['frames']} frames, render {r['render_ms']:.1f} ms/frame, "
+                    f"waited for encoder {r['waited']:.2f} s (encoder CPU "
+                    f"{r['encoder_cpu']:.2f} s, {100 * r['overlap']:.0f} % overlapped), total "
+                    f"{r['wall']:.2f} s wall [{verdict}], {r['size_mb']:.2f} MB -> {out.name}"
+                )
+        if args.repeat > 1:
+            for (shadows, inset), w in walls.items():
+                print(
+                    f"shadows {_on(shadows)}, inset {_on(inset)}: median {np.median(w):.2f} s "
+                    f"wall, min {min(w):.2f}, max {max(w):.2f} over {len(w)} runs"
+                )
     return 0
+
+
+def _on(flag: bool) -> str:
+    return "on" if flag else "off"
 
 
 if __name__ == "__main__":

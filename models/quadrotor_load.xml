@@ -69,7 +69,7 @@
       <site name="rotor_left" pos="-0.05 0 0" size="0.003"/>
       <site name="rotor_right" pos="0.05 0 0" size="0.003"/>
       <!-- Follows the drone from the side. -->
-      <camera name="track" mode="trackcom" pos="0 -1.2 0.05" xyaxes="1 0 0 0 0.05 1" fovy="45"/>
+      <camera name="track" mode="track" pos="0 -0.8 0.0175" xyaxes="1 0 0 0 0.15 1" fovy="21.35"/>
 
       <body name="load" pos="0 0 0">
         <joint name="alpha" type="hinge" axis="0 -1 0"/>

@@ -134,7 +134,12 @@ def _video_options(args: argparse.Namespace):
 
     width, height = args.size
     return VideoOptions(
-        width=width, height=height, fps=args.fps, camera=args.camera, shadows=args.shadows
+        width=width,
+        height=height,
+        fps=args.fps,
+        camera=args.camera,
+        shadows=args.shadows,
+        inset=not args.no_inset,
     )
 
 
@@ -158,6 +163,11 @@ def _add_video_options(p: argparse.ArgumentParser) -> None:
         "--shadows",
         action="store_true",
         help="shadow mapping (about twice the rendering time on a CPU)",
+    )
+    p.add_argument(
+        "--no-inset",
+        action="store_true",
+        help="no close-up of the drone (from the model's track camera) in the corner",
     )
 
 

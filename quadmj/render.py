@@ -11,6 +11,10 @@ k = 0 .. floor(D fps) with D = t[-1] - t[0], so a flight gives ``floor(D fps) + 
 and both ends are shown when D fps is an integer (a 30 s flight at 30 fps: 901 frames).
 ``frame_times`` is that convention.
 
+A frame is the view of ``VideoOptions.camera`` with the paths, then (``VideoOptions.inset``)
+a close-up of the drone and load from the model's ``track`` camera in a bordered rectangle
+at the bottom, then the overlay (text box and legend), all drawn in one GL pass.
+
 OpenGL: MuJoCo picks its GL backend from ``MUJOCO_GL`` when ``mujoco`` is first imported,
 so ``select_gl_backend()`` must run before that. Importing this module calls it when
 ``mujoco`` is not imported yet (it only sets ``MUJOCO_GL`` when the user has not; with no
@@ -84,9 +88,20 @@ _LOAD_FADE = 0.45  # load paths: the drone path's colour mixed with white, and t
 _BACKDROP_RGB = np.array([0.78, 0.86, 0.945])  # the shipped skybox's colour in the side view
 _RGBA_BOX = (0.10, 0.12, 0.16, 0.62)  # overlay boxes
 _RGB_TEXT, _RGB_KEY = (1.0, 1.0, 1.0), (0.72, 0.78, 0.86)
+_RGBA_BORDER = (0.10, 0.12, 0.16, 1.0)  # the inset's frame: the overlay boxes' colour, opaque
+_INSET_CAMERA = "track"
 _ZERO3, _EYE9 = np.zeros(3), np.eye(3).ravel()
-_RING = np.linspace(0.0, 2.0 * np.pi, 17)  # a closed 16-gon
-_CIRCLE = np.column_stack([np.cos(_RING), np.zeros_like(_RING), np.sin(_RING)])  # [17, 3] x-z
+
+
+def _circle(n: int) -> np.ndarray:
+    """A closed n-gon of radius 1 in the x-z plane, [n + 1, 3]."""
+    a = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    return np.column_stack([np.cos(a), np.zeros_like(a), np.sin(a)])
+
+
+_CIRCLE = _circle(16)  # target rings in the frame (~11 px radius at 640 x 480)
+# In the close-up (~21 px): within 0.7 px of a circle; every segment is a draw call.
+_CIRCLE_INSET = _circle(12)
 
 
 class RenderUnavailable(RuntimeError):
@@ -282,6 +297,15 @@ class VideoOptions:
         costs ~2.5x the render time on a software rasterizer).
       show_paths: draw the reference, optimal and flown paths, and the target markers.
       overlay: draw the text box (time, labels, tracking error) and the colour legend.
+      inset: a picture-in-picture close-up of the drone and its load, filmed by the model's
+        ``"track"`` camera (it keeps the drone at a fixed spot), bordered, at the bottom of
+        the frame left of the legend, where the report's flights never go. Of the paths it
+        shows only the target rings. ~1 ms per frame. Skipped, silently, when the model has
+        no camera named ``"track"``, when ``camera`` is ``"track"`` itself (it would repeat
+        the frame), and when the frame is too narrow to hold it beside the legend (at 0.3:
+        below ~210 px wide).
+      inset_scale: the inset's size as a fraction of the frame's, in (0, 0.5]: 0.3 gives
+        192 x 144 px in a 640 x 480 frame.
       crf: H.264 constant rate factor, 0 (lossless) .. 51 (worst); ~18-23 is visually clean.
       preset: x264 speed preset (``ultrafast`` .. ``veryslow``).
     """
@@ -296,6 +320,8 @@ class VideoOptions:
     antialias: int = 0
     show_paths: bool = True
     overlay: bool = True
+    inset: bool = True
+    inset_scale: float = 0.3
     crf: float = 20.0
     preset: str = "veryfast"
 
@@ -311,7 +337,7 @@ class VideoOptions:
             raise InputError(f"VideoOptions.fps must be a positive number, got {self.fps!r}")
         if not isinstance(self.camera, str) or not self.camera:
             raise InputError(f"VideoOptions.camera must be a camera name, got {self.camera!r}")
-        for name in ("shadows", "reflection", "skybox", "show_paths", "overlay"):
+        for name in ("shadows", "reflection", "skybox", "show_paths", "overlay", "inset"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(
                     f"VideoOptions.{name} must be True or False, got {getattr(self, name)!r}"
@@ -320,6 +346,12 @@ class VideoOptions:
             raise InputError(
                 f"VideoOptions.antialias must be an integer sample count in 0..16, "
                 f"got {self.antialias!r}"
+            )
+        scale = self.inset_scale
+        if not _is_real(scale) or not math.isfinite(scale) or not 0 < scale <= 0.5:
+            raise InputError(
+                f"VideoOptions.inset_scale must be a number in (0, 0.5] (the inset's size as a "
+                f"fraction of the frame's), got {scale!r}"
             )
         if not _is_real(self.crf) or not 0 <= self.crf <= 51:
             raise InputError(f"VideoOptions.crf must be a number in 0..51, got {self.crf!r}")
@@ -542,6 +574,10 @@ class _Panel:
     _Y_REF, _Y_OPT, _Y_FLOWN = 0.006, 0.003, -0.002
     _LINK_Y = 0.004
     _RING_Y = 0.03
+    # In the close-up the rings go behind the load's plane instead (the drone occludes them
+    # and stays readable: it is large there), and the link line just in front of it.
+    _INSET_RING_Y = -0.03
+    _INSET_LINK_Y = 0.002
     _BACKDROP_EMISSION = 20.0  # makes the backdrop's colour ~95 % emission, ~5 % lighting
 
     def __init__(self, model, x, t, x_ref, x_opt, labels, options: VideoOptions) -> None:
@@ -582,19 +618,60 @@ class _Panel:
         self.option.sitegroup[:] = 0  # the rotor sites are for actuators, not for show
         n_user = sum(p.points.shape[0] for p in self.paths) + 2 * _CIRCLE.shape[0] + 8
         self.scene = mujoco.MjvScene(model, maxgeom=model.ngeom + n_user + 100)
-        flags = self.scene.flags
-        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = options.shadows
-        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = options.reflection
-        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = options.skybox
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = options.skybox
+        self._set_costly_flags(options.shadows, options.reflection)
         self.canvas = _Canvas(model, options.width, options.height, samples=options.antialias)
         try:
             self.backdrop_rgba = None if options.skybox else self._calibrate_backdrop()
             self.legend = self._legend_entries() if options.overlay else []
+            self._setup_inset()
         except BaseException:
             self.canvas.close()
             raise
 
     # -- construction ---------------------------------------------------------------------
+    def _set_costly_flags(self, shadows: bool, reflection: bool) -> None:
+        """Shadows and reflections: each one more pass over the scene."""
+        flags = self.scene.flags
+        flags[self.mj.mjtRndFlag.mjRND_SHADOW] = shadows
+        flags[self.mj.mjtRndFlag.mjRND_REFLECTION] = reflection
+
+    def _setup_inset(self) -> None:
+        """The close-up's camera and rectangles (``self.inset_cam`` = -1: no inset)."""
+        mujoco, options = self.mj, self.options
+        self.inset_cam = -1
+        if not options.inset or options.camera == _INSET_CAMERA:
+            return
+        self.inset_cam = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, _INSET_CAMERA)
+        if self.inset_cam < 0:  # a model without the camera: no inset (documented)
+            return
+        self.inset_camera = mujoco.MjvCamera()
+        self.inset_camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.inset_camera.fixedcamid = self.inset_cam
+        W, H = options.width, options.height
+        w = max(1, round(options.inset_scale * W))
+        h = max(1, round(options.inset_scale * H))
+        self.inset_border = max(1, round(W / 320))
+        w, h = w + 2 * self.inset_border, h + 2 * self.inset_border
+        pad = max(2, self.canvas.con.charHeight // 3)  # the overlay boxes' margin
+        # Bottom, with the legend's margins, just left of the legend (the bottom left corner
+        # is where the report's flights start, with the load hanging into it). A frame too
+        # narrow for that (~200 px with the legend) has no free room: no inset.
+        right = W - pad - (self._legend_width() + pad if self.legend else 0)
+        if right - w < pad:
+            self.inset_cam = -1
+            return
+        self.inset_rect = mujoco.MjrRect(right - w, pad, w, h)  # border included
+        # The link rod: capsules and cylinders of the load body thinner than L / 20, drawn
+        # as the link line instead (see _render_inset).
+        model = self.model
+        rods = (model.geom_bodyid == self.twin.load_body) & np.isin(
+            model.geom_type, [mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER]
+        )
+        self.inset_rods = {
+            int(i) for i in np.flatnonzero(rods & (model.geom_size[:, 0] < self.link / 20))
+        }
+
     def _world(self, xs: np.ndarray, load: bool, dy: float = 0.0) -> np.ndarray:
         """World points [K, 3] of the drone (or the load) for states xs [K, 8], y + dy."""
         px, pz = xs[:, 0], xs[:, 1]
@@ -689,10 +766,13 @@ class _Panel:
         )
         if self.backdrop_rgba is not None:
             self._add_backdrop(self.backdrop_rgba)
-        self._add_link()
+        self._add_link(self.cam, self._LINK_Y)
         if self.options.show_paths:
             self._add_paths(k)
+            self._add_rings(k, self.cam, self._RING_Y, _CIRCLE)
         self.canvas.render(self.scene)
+        if self.inset_cam >= 0:
+            self._render_inset(k)
         if self.options.overlay:
             rows = [("time", f"{self.times[k]:.2f} s")]
             rows += list(self.labels.items())
@@ -702,6 +782,46 @@ class _Panel:
             if self.legend:
                 self._draw_box([(name, None) for name, _ in self.legend], top=False)
         return self.canvas.read()
+
+    def _render_inset(self, k: int) -> None:
+        """The close-up: the scene from the inset camera in its rectangle, framed by MuJoCo.
+
+        Only the moving bodies are shown, not the world's static geoms: the floor, metres
+        behind the drone, would read as ground right under the load. Of the paths only the
+        target rings are drawn, behind the drone. On a software rasterizer the cost is in
+        the vertices of the tessellated geoms, not in the few pixels, so the pass is kept
+        lean: no shadows or reflections (each another pass over the scene), translucent
+        geoms (the rotors) drawn opaque (MuJoCo draws translucent ones twice, sorted), and
+        the link rod's capsule left to the link line, which is drawn anyway. About half the
+        cost of the plain second pass: ~1 ms per frame at 640 x 480.
+        """
+        mujoco, cam, scene = self.mj, self.inset_cam, self.scene
+        mujoco.mjv_updateScene(
+            self.model,
+            self.data,
+            self.option,
+            None,
+            self.inset_camera,
+            mujoco.mjtCatBit.mjCAT_DYNAMIC | mujoco.mjtCatBit.mjCAT_DECOR,
+            scene,
+        )
+        for i in range(scene.ngeom):  # the model's geoms: a handful
+            g = scene.geoms[i]
+            if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in self.inset_rods:
+                g.type = mujoco.mjtGeom.mjGEOM_NONE  # drawn as nothing
+            elif g.rgba[3] < 1.0:
+                g.rgba[3] = 1.0
+        if self.backdrop_rgba is not None:
+            self._add_backdrop(self.backdrop_rgba, cam, self.inset_rect)
+        self._add_link(cam, self._INSET_LINK_Y)
+        if self.options.show_paths:
+            self._add_rings(k, cam, self._INSET_RING_Y, _CIRCLE_INSET)
+        self._set_costly_flags(False, False)
+        scene.framewidth = self.inset_border
+        scene.framergb[:] = _RGBA_BORDER[:3]
+        mujoco.mjr_render(self.inset_rect, scene, self.canvas.con)
+        scene.framewidth = 0
+        self._set_costly_flags(self.options.shadows, self.options.reflection)
 
     def _add_geom(self, kind, rgba, size, pos, mat=None):
         """Append a user geom to the scene; None when the scene is full."""
@@ -718,20 +838,23 @@ class _Panel:
         if g is not None:
             self.mj.mjv_connector(g, self.mj.mjtGeom.mjGEOM_LINE, width, a, b)
 
-    def _add_backdrop(self, rgba) -> None:
-        """A camera-facing plate just inside the far plane, in the sky's colour.
+    def _add_backdrop(self, rgba, cam: int | None = None, rect=None) -> None:
+        """A plate facing camera cam (default: the main one) just inside the far plane, in
+        the sky's colour, filling a viewport rect (default: the frame).
 
         It stands in for the skybox, which costs more than the rest of the frame on a
         software rasterizer; it follows the camera, so it works with tracking cameras too.
         """
-        model, data, cam = self.model, self.data, self.cam
+        model, data = self.model, self.data
+        cam = self.cam if cam is None else cam
+        rect = self.canvas.rect if rect is None else rect
         depth = 0.9 * model.vis.map.zfar * model.stat.extent
         xmat = data.cam_xmat[cam].reshape(3, 3)  # columns: the camera's axes (it looks along -z)
         if model.cam_projection[cam] == self.mj.mjtProjection.mjPROJ_ORTHOGRAPHIC:
             half_h = 0.5 * model.cam_fovy[cam]
         else:
             half_h = depth * math.tan(math.radians(model.cam_fovy[cam]) / 2)
-        half_w = half_h * self.options.width / self.options.height
+        half_w = half_h * rect.width / rect.height
         size = np.array([1.1 * half_w, 1.1 * half_h, 1e-3 * depth])
         pos = data.cam_xpos[cam] - depth * xmat[:, 2]
         g = self._add_geom(self.mj.mjtGeom.mjGEOM_BOX, rgba, size, pos, xmat.ravel())
@@ -740,12 +863,14 @@ class _Panel:
             g.specular = g.shininess = g.reflectance = 0.0
             g.castshadow = 0
 
-    def _add_link(self) -> None:
-        """Draw the link as a line: its capsule (~1 px wide) breaks up without antialiasing."""
+    def _add_link(self, cam: int, dist: float) -> None:
+        """Draw the link as a line dist [m] towards camera cam: its capsule (~1 px wide)
+        breaks up without antialiasing."""
         data = self.data
         a, b = self._toward_camera(
             np.stack([data.xanchor[self.twin.joint_ids[2]], data.xipos[self.twin.load_body]]),
-            self._LINK_Y,
+            dist,
+            cam,
         )
         self._add_line(_RGBA_LINK, max(1.5, 0.6 * self.line_w), a, b)
 
@@ -762,20 +887,24 @@ class _Panel:
                 if j >= 1:
                     now = self._world(self.xs[k : k + 1], False, self._Y_FLOWN)[0]
                     self._add_line(path.rgba, path.width, pts[j - 1], now)
-        # Target rings, in front of the drone so they stay visible when it is on target.
+
+    def _add_rings(self, k: int, cam: int, dist: float, circle: np.ndarray) -> None:
+        """Target rings (polygons circle [P, 3] of radius 1) at frame k, moved dist [m]
+        towards camera cam (in front of the drone in the main view, so they stay visible
+        when it is on target)."""
         for xs, rgba, radius in ((self.xs_ref, _RGBA_REF, 0.045), (self.xs_opt, _RGBA_OPT, 0.03)):
             if xs is not None:
                 centre = self._world(xs[k : k + 1], False)[0]
-                ring = self._toward_camera(centre + radius * _CIRCLE, self._RING_Y)
+                ring = self._toward_camera(centre + radius * circle, dist, cam)
                 for i in range(ring.shape[0] - 1):
                     self._add_line(rgba, self.line_w, ring[i], ring[i + 1])
 
-    def _toward_camera(self, points: np.ndarray, dist: float) -> np.ndarray:
-        """Points [..., 3] moved dist [m] towards the camera along their rays (same pixels)."""
-        cam = self.data.cam_xpos[self.cam]
-        ray = points - cam
+    def _toward_camera(self, points: np.ndarray, dist: float, cam: int) -> np.ndarray:
+        """Points [..., 3] moved dist [m] towards camera cam along their rays (same pixels)."""
+        eye = self.data.cam_xpos[cam]
+        ray = points - eye
         depth = np.linalg.norm(ray, axis=-1, keepdims=True)
-        return cam + ray * (1.0 - dist / depth)
+        return eye + ray * (1.0 - dist / depth)
 
     def _draw_box(self, rows: list[tuple[str, str | None]], *, top: bool) -> None:
         """A translucent text box: top left (key, value rows) or bottom right (the legend)."""
@@ -790,7 +919,7 @@ class _Panel:
             w = 2 * pad + col1 + gap + col2
         else:  # legend: a swatch then the name
             col1 = 2 * ch
-            w = 2 * pad + col1 + gap + max(canvas.text_width(name) for name, _ in rows)
+            w = self._legend_width()
         h = 2 * pad + len(rows) * line_h - lead
         box = mujoco.MjrRect(pad if top else W - w - pad, H - h - pad if top else pad, w, h)
         # mjr_rectangle sets the viewport to its rectangle and mjr_text places text relative
@@ -812,6 +941,12 @@ class _Panel:
         for rect, key in swatches:
             r, g, b = (float(c) for c in colours[key][:3])
             mujoco.mjr_rectangle(rect, r, g, b, 1.0)
+
+    def _legend_width(self) -> int:
+        """Width [px] of the legend box: padding, a swatch, a gap and the longest name."""
+        ch = self.canvas.con.charHeight
+        pad, gap = max(2, ch // 3), max(4, ch // 2)
+        return 2 * pad + 2 * ch + gap + max(self.canvas.text_width(n) for n, _ in self.legend)
 
     def _text(self, box, text: str, x: int, y: int, rgb) -> None:
         """Text whose lower left corner is pixel (x, y) (origin bottom left), box the viewport."""

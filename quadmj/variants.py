@@ -174,6 +174,8 @@ def make_variant(
             geom.fromto = np.asarray(geom.fromto) * k
         for site in load.sites:
             site.pos = np.asarray(site.pos) * k
+        for camera in drone.cameras:  # close-ups of drone and load keep the load in view
+            camera.fovy = float(min(camera.fovy * max(k, 1.0), 120.0))
     if mismatch.rotor_arm != 1.0:
         k = mismatch.rotor_arm
         for site in sites:

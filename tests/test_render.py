@@ -7,6 +7,7 @@ and ``decode`` below), not with mediapy.read_video.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import os
 import pathlib
@@ -19,7 +20,7 @@ import pytest
 
 from quadmj import render
 from quadmj.errors import InputError
-from quadmj.twin import load_model
+from quadmj.twin import load_model, load_spec
 from quadmj.variants import Mismatch, make_variant
 
 GL_OK, GL_REASON = render.gl_available()
@@ -134,6 +135,13 @@ def test_frame_times_rejects_bad_fps(fps):
         ({"crf": 60}, r"VideoOptions\.crf must be a number in 0\.\.51"),
         ({"preset": "turbo"}, r"VideoOptions\.preset must be one of ultrafast"),
         ({"antialias": -1}, r"VideoOptions\.antialias"),
+        ({"inset": 1}, r"VideoOptions\.inset must be True or False, got 1"),
+        ({"inset_scale": 0}, r"VideoOptions\.inset_scale must be a number in \(0, 0\.5\] .*got 0"),
+        ({"inset_scale": -0.3}, r"VideoOptions\.inset_scale must be a number in \(0, 0\.5\]"),
+        ({"inset_scale": 0.6}, r"VideoOptions\.inset_scale .*got 0\.6"),
+        ({"inset_scale": float("nan")}, r"VideoOptions\.inset_scale .*got nan"),
+        ({"inset_scale": "0.3"}, r"VideoOptions\.inset_scale .*got '0\.3'"),
+        ({"inset_scale": True}, r"VideoOptions\.inset_scale"),
     ],
 )
 def test_video_options_are_validated(kwargs, message):
@@ -144,6 +152,8 @@ def test_video_options_are_validated(kwargs, message):
 def test_video_options_are_frozen_and_keyword_only():
     opts = render.VideoOptions()
     assert opts.shadows is False  # the default that keeps a 30 s video under 10 s here
+    assert opts.inset is True and opts.inset_scale == 0.3
+    assert render.VideoOptions(inset_scale=0.5).inset_scale == 0.5  # the largest allowed
     with pytest.raises(AttributeError):
         opts.fps = 10.0  # type: ignore[misc]
     with pytest.raises(TypeError):
@@ -390,7 +400,7 @@ def test_drone_is_where_the_camera_projects_it(twin_model, p):
 def test_paths_and_target_marker_are_drawn(twin_model):
     t, x = flight(duration=1.0)
     target = (1.6, 0.8)  # the reference hovers away from the flight
-    opts = render.VideoOptions(width=320, height=240, fps=10.0, overlay=False)
+    opts = render.VideoOptions(width=320, height=240, fps=10.0, overlay=False, inset=False)
     plain = one_frame(x[:1], t=t[:1], options=opts, model=twin_model)
     kw = {"options": opts, "model": twin_model}
     drawn = next(iter(render.render_frames(x, t=t, x_ref=hover(t, target), x_opt=x, **kw)))
@@ -467,3 +477,193 @@ def test_side_by_side_rejects_bad_runs(tmp_path):
             tmp_path / "a.mp4", [{"x": X, "t": T}, {"x": X, "t": T[::-1]}], options=SMALL
         )
     assert list(pathlib.Path(tmp_path).iterdir()) == []
+
+
+# ----------------------------------------------------------------------------------------
+# The close-up inset (GL)
+# ----------------------------------------------------------------------------------------
+
+NO_INSET = dataclasses.replace(BARE, inset=False)
+
+
+def changed_box(a: np.ndarray, b: np.ndarray) -> tuple[int, int, int, int]:
+    """(top, left, bottom, right) rows and columns, inclusive, of the pixels where a != b."""
+    rows, cols = np.nonzero(np.any(a != b, axis=2))
+    assert rows.size, "the frames are identical"
+    return int(rows.min()), int(cols.min()), int(rows.max()), int(cols.max())
+
+
+def state_at(p, alpha: float = 0.0, theta: float = 0.0) -> np.ndarray:
+    x = np.zeros(8)
+    x[:4] = (*p, alpha, theta)
+    return x
+
+
+@pytest.mark.gl
+@requires_gl
+def test_inset_is_a_bordered_close_up_that_changes_nothing_else(twin_model):
+    W, H = BARE.width, BARE.height
+    state = state_at((1.0, 0.5), alpha=0.3)
+    on = one_frame(state, options=BARE, model=twin_model)
+    off = one_frame(state, options=NO_INSET, model=twin_model)
+    top, left, bottom, right = changed_box(on, off)
+    # inset_scale of the frame in each dimension, plus a 1 px border (at 320 px wide) ...
+    w, h = round(BARE.inset_scale * W), round(BARE.inset_scale * H)
+    assert (bottom - top + 1, right - left + 1) == (h + 2, w + 2)
+    # ... at the bottom right when there is no legend, a small margin from the edges ...
+    assert 0 < H - 1 - bottom <= 10 and 0 < W - 1 - right <= 10
+    # ... and nothing else differs: inset=False is the plain frame.
+    outside = np.ones((H, W), bool)
+    outside[top : bottom + 1, left : right + 1] = False
+    np.testing.assert_array_equal(on[outside], off[outside])
+    border = np.concatenate([on[top, left : right + 1], on[top : bottom + 1, left]])
+    assert np.all(np.abs(border.astype(int) - np.array(render._RGBA_BORDER[:3]) * 255) <= 2)
+
+
+@pytest.mark.gl
+@requires_gl
+def test_inset_sits_left_of_the_legend(twin_model):
+    t, x = flight(duration=1.0)
+    base = render.VideoOptions(width=320, height=240, fps=10.0, inset=False)
+    kw = {"t": t, "x_opt": x, "model": twin_model}
+
+    def first(**changes):
+        opts = dataclasses.replace(base, **changes)
+        return next(iter(render.render_frames(x, options=opts, **kw)))
+
+    overlay = np.any(first() != first(overlay=False), axis=2)  # the text box and the legend
+    legend_left = np.nonzero(overlay[120:])[1].min()  # the legend: the overlay's bottom half
+    ltop, lleft, lbottom, lright = changed_box(first(inset=True), first())
+    assert lright < legend_left  # beside the legend, not under it
+    assert lbottom > 240 - 12  # at the bottom
+    assert lleft > 100  # away from the bottom left corner, where the flights start
+
+
+@pytest.mark.gl
+@requires_gl
+@pytest.mark.parametrize("alpha", [0.0, 0.4])
+def test_inset_shows_drone_and_load_where_the_track_camera_projects_them(twin_model, alpha):
+    state = state_at((0.6, 0.3), alpha=alpha, theta=-0.2)
+    on = one_frame(state, options=BARE, model=twin_model)
+    top, left, bottom, right = changed_box(on, one_frame(state, options=NO_INSET, model=twin_model))
+    inner = on[top + 1 : bottom, left + 1 : right].astype(int)  # inside the 1 px border
+    h, w = inner.shape[:2]
+    backdrop = np.median(inner.reshape(-1, 3), axis=0)  # the sky's colour fills most of it
+    drawn = np.argwhere(np.abs(inner - backdrop).sum(axis=2) > 30)  # (row, col)
+    # The track camera keeps its offset from the drone: project at qpos0, drone at 0.
+    L = 0.2
+    col, row = project(twin_model, "track", [0.0, 0.0, 0.0], w, h)[0]
+    load_col, load_row = project(
+        twin_model, "track", [L * np.sin(alpha), 0.0, -L * np.cos(alpha)], w, h
+    )[0]
+    scale = h / 0.3  # px per m, roughly: the inset frames about 0.3 m in height
+    near_drone = np.hypot(drawn[:, 1] - col, drawn[:, 0] - row) < 0.09 * scale
+    near_load = np.hypot(drawn[:, 1] - load_col, drawn[:, 0] - load_row) < 0.025 * scale
+    a, b = np.array([col, row]), np.array([load_col, load_row])
+    s = np.clip((drawn[:, ::-1] - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+    near_link = np.linalg.norm(drawn[:, ::-1] - (a + s[:, None] * (b - a)), axis=1) < 3
+    assert np.mean(near_drone | near_load | near_link) > 0.97
+    assert near_drone.sum() > 40 and near_load.sum() > 15
+    # The load is drawn large enough to see: its ~0.03 m sphere spans several pixels.
+    assert near_load.sum() > (0.012 * scale) ** 2 * np.pi * 0.6
+
+
+@pytest.mark.gl
+@requires_gl
+def test_inset_follows_the_drone(twin_model):
+    at_start = one_frame(state_at((0.0, 0.0)), options=BARE, model=twin_model)
+    at_end = one_frame(state_at((2.0, 1.0)), options=BARE, model=twin_model)
+    off = one_frame(state_at((0.0, 0.0)), options=NO_INSET, model=twin_model)
+    top, left, bottom, right = changed_box(at_start, off)
+    box = (slice(top, bottom + 1), slice(left, right + 1))
+    # The main view moved, the close-up (camera, lights, backdrop, no floor) did not.
+    assert np.any(at_start != at_end)
+    np.testing.assert_array_equal(at_start[box], at_end[box])
+
+
+@pytest.mark.gl
+@requires_gl
+def test_inset_shows_target_rings_but_not_paths(twin_model):
+    t, x = flight(duration=1.0)
+    opts = render.VideoOptions(width=320, height=240, fps=10.0, overlay=False)
+    kw = {"t": t, "model": twin_model}
+    shown = next(iter(render.render_frames(x, x_opt=x, options=opts, **kw)))
+    bare = next(
+        iter(render.render_frames(x, options=dataclasses.replace(opts, show_paths=False), **kw))
+    )
+    top, left, bottom, right = changed_box(
+        bare,
+        next(iter(render.render_frames(x, options=dataclasses.replace(BARE, inset=False), **kw))),
+    )
+    inset = (slice(top, bottom + 1), slice(left, right + 1))
+    green = colour_pixels(shown[inset], render._RGBA_OPT)
+    assert len(green) > 20  # the optimal target's ring, around the drone
+    # The ring is centred on the drone (x_opt = x) and the path is not drawn: every green
+    # pixel lies within the ring's radius (0.03 m, ~7 px here) of its centre.
+    centre = green.mean(axis=0)
+    assert np.all(np.hypot(*(green - centre).T) < 12)
+
+
+@pytest.mark.gl
+@requires_gl
+def test_inset_is_skipped_without_a_track_camera_or_when_filming_with_it(twin_model):
+    spec = load_spec()
+    spec.delete(spec.camera("track"))
+    no_track = spec.compile()
+    state = state_at((1.0, 0.5), alpha=0.3)
+    off = one_frame(state, options=NO_INSET, model=twin_model)
+    np.testing.assert_array_equal(one_frame(state, options=BARE, model=no_track), off)
+    # Filmed by the track camera itself, an inset would repeat the frame: none is drawn.
+    tracked = dataclasses.replace(BARE, camera="track")
+    np.testing.assert_array_equal(
+        one_frame(state, options=tracked, model=twin_model),
+        one_frame(state, options=dataclasses.replace(tracked, inset=False), model=twin_model),
+    )
+
+
+@pytest.mark.gl
+@requires_gl
+def test_inset_scale_sets_its_size(twin_model):
+    state = state_at((1.0, 0.5))
+    off = one_frame(state, options=NO_INSET, model=twin_model)
+    for scale in (0.2, 0.45):
+        on = one_frame(
+            state, options=dataclasses.replace(BARE, inset_scale=scale), model=twin_model
+        )
+        top, left, bottom, right = changed_box(on, off)
+        assert (bottom - top + 1, right - left + 1) == (
+            round(scale * 240) + 2,
+            round(scale * 320) + 2,
+        )
+
+
+@pytest.mark.gl
+@requires_gl
+def test_side_by_side_panels_each_get_their_own_inset(tmp_path, monkeypatch):
+    t1, x1 = flight(duration=0.3)
+    t2, x2 = flight(duration=0.3, end=(0.5, 0.25))
+    longer_link = make_variant(Mismatch(link_length=1.5))
+    runs = [{"x": x1, "t": t1, "x_ref": x1}, {"x": x2, "t": t2, "model": longer_link}]
+    opts = render.VideoOptions(width=320, height=240, fps=10.0)
+    frames: list[np.ndarray] = []
+
+    def capture(path, frame_iter, *, fps=None, options=None):
+        frames.extend(frame_iter)
+        return path
+
+    monkeypatch.setattr(render, "write_video", capture)
+    render.render_side_by_side(tmp_path / "sbs.mp4", runs, options=opts)
+    assert len(frames) == 4
+    for i, run in enumerate(runs):
+        kw = {"t": run["t"], "x_ref": run.get("x_ref"), "model": run.get("model")}
+        alone = list(render.render_frames(run["x"], options=opts, **kw))
+        no_inset = next(
+            iter(
+                render.render_frames(run["x"], options=dataclasses.replace(opts, inset=False), **kw)
+            )
+        )
+        panels = [f[:, 320 * i : 320 * (i + 1)] for f in frames]
+        for panel, single in zip(panels, alone, strict=True):
+            np.testing.assert_array_equal(panel, single)  # the panel is the flight's own frame
+        top, left, bottom, right = changed_box(panels[0], no_inset)  # with its inset
+        assert bottom > 240 - 12 and right - left + 1 == 96 + 2

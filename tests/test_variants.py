@@ -39,6 +39,7 @@ def test_scales_appear_in_the_compiled_model(nominal):
     np.testing.assert_allclose(v.site_pos[sites, 0], [-0.04, 0.04])
     load_geom = v.geom("load").id
     np.testing.assert_allclose(v.geom_pos[load_geom], [0, 0, -0.24])
+    assert v.cam_fovy[v.camera("track").id] == pytest.approx(1.2 * m.cam_fovy[m.camera("track").id])
 
 
 def test_heavier_load_makes_hover_sink(nominal):
