@@ -120,7 +120,8 @@ def _rk4_rollout(x0, U, p, dt, substeps, X):
     h = dt / substeps
     k1, k2, k3, k4 = np.empty(8), np.empty(8), np.empty(8), np.empty(8)
     x = x0.copy()
-    X[0] = x
+    for i in range(8):
+        X[0, i] = x[i]
     for t in range(U.shape[0]):
         u = U[t]
         for _ in range(substeps):
@@ -129,7 +130,8 @@ def _rk4_rollout(x0, U, p, dt, substeps, X):
             qm.f_into(x + 0.5 * h * k2, u, p, k3)
             qm.f_into(x + h * k3, u, p, k4)
             x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        X[t + 1] = x
+        for i in range(8):
+            X[t + 1, i] = x[i]
 
 
 def _continuous_rollout(x0, U, params: Params, dt: float, substeps: int = 64) -> np.ndarray:

@@ -30,7 +30,8 @@ _jit = numba.njit(cache=True, nogil=True)
 @_jit
 def _quad_closed_loop_into(X, U, K, sigma, gamma, p, dt, Xn, Un):
     T, n, m = U.shape[0], X.shape[1], U.shape[1]
-    Xn[0] = X[0]
+    for i in range(n):
+        Xn[0, i] = X[0, i]
     for t in range(T):
         for i in range(m):
             acc = U[t, i] + gamma * sigma[t, i]

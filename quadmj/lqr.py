@@ -50,8 +50,11 @@ def riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
     h = np.empty(m)
     W = np.empty((m, n + 1))
     Lc = np.zeros((m, m))
-    P[T] = QT
-    p[T] = qT
+    # (explicit loops: numba compiles an array-into-slice assignment slowly, ~3 s each)
+    for i in range(n):
+        for j in range(n):
+            P[T, i, j] = QT[i, j]
+        p[T, i] = qT[i]
     for t in range(T - 1, -1, -1):
         At, Bt, Pn, pn = A[t], B[t], P[t + 1], p[t + 1]
         Qt = Q[t if Q.shape[0] > 1 else 0]
@@ -144,7 +147,8 @@ def riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
 def forward_into(A, B, K, sigma, dx0, dX, dU):
     """Roll the affine law out on the linear model: dX [T+1, n], dU [T, m] from dX[0] = dx0."""
     T, n, m = B.shape[0], B.shape[1], B.shape[2]
-    dX[0] = dx0
+    for i in range(n):
+        dX[0, i] = dx0[i]
     for t in range(T):
         for i in range(m):
             acc = sigma[t, i]
@@ -164,7 +168,8 @@ def forward_into(A, B, K, sigma, dx0, dX, dU):
 def costates_into(A, q, qT, lam):
     """Co-states of a stage-wise linearization: lam[T] = qT, lam[t] = q[t] + A[t]' lam[t+1]."""
     T, n = A.shape[0], A.shape[1]
-    lam[T] = qT
+    for i in range(n):
+        lam[T, i] = qT[i]
     for t in range(T - 1, -1, -1):
         for i in range(n):
             acc = q[t, i]
