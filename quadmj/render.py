@@ -724,15 +724,7 @@ class _Panel:
         mujoco = self.mj
         probe = 0.03
         mujoco.mj_forward(self.model, self.data)
-        mujoco.mjv_updateScene(
-            self.model,
-            self.data,
-            self.option,
-            None,
-            self.camera,
-            mujoco.mjtCatBit.mjCAT_ALL,
-            self.scene,
-        )
+        self._update_scene(self.camera, mujoco.mjtCatBit.mjCAT_ALL)
         self.scene.ngeom = 0
         self._add_backdrop(np.array([probe, probe, probe, 1.0], np.float32))
         self.canvas.render(self.scene)
@@ -743,6 +735,12 @@ class _Panel:
         rgba = np.ones(4, np.float32)
         rgba[:3] = np.clip(_BACKDROP_RGB / gain, 0.0, 1.0)
         return rgba
+
+    def _update_scene(self, camera, categories) -> None:
+        """The model's geoms at ``self.data`` seen from ``camera`` into ``self.scene``."""
+        self.mj.mjv_updateScene(
+            self.model, self.data, self.option, None, camera, categories, self.scene
+        )
 
     # -- per frame --------------------------------------------------------------------------
     @property
@@ -755,15 +753,7 @@ class _Panel:
         k = min(k, self.nframes - 1)
         self.twin.set_state(self.data, self.xs[k])
         mujoco.mj_forward(self.model, self.data)
-        mujoco.mjv_updateScene(
-            self.model,
-            self.data,
-            self.option,
-            None,
-            self.camera,
-            mujoco.mjtCatBit.mjCAT_ALL,
-            self.scene,
-        )
+        self._update_scene(self.camera, mujoco.mjtCatBit.mjCAT_ALL)
         if self.backdrop_rgba is not None:
             self._add_backdrop(self.backdrop_rgba)
         self._add_link(self.cam, self._LINK_Y)
@@ -796,14 +786,8 @@ class _Panel:
         cost of the plain second pass: ~1 ms per frame at 640 x 480.
         """
         mujoco, cam, scene = self.mj, self.inset_cam, self.scene
-        mujoco.mjv_updateScene(
-            self.model,
-            self.data,
-            self.option,
-            None,
-            self.inset_camera,
-            mujoco.mjtCatBit.mjCAT_DYNAMIC | mujoco.mjtCatBit.mjCAT_DECOR,
-            scene,
+        self._update_scene(
+            self.inset_camera, mujoco.mjtCatBit.mjCAT_DYNAMIC | mujoco.mjtCatBit.mjCAT_DECOR
         )
         for i in range(scene.ngeom):  # the model's geoms: a handful
             g = scene.geoms[i]
