@@ -59,7 +59,20 @@ def progress_bar(enabled: bool, **kwargs):
     return _NoBar()
 
 
+def bar_callback(bar):
+    """A ``progress(k, total)`` callback that moves ``bar`` to k of total."""
+
+    def tick(k: int, total: int) -> None:
+        bar.total = total
+        bar.update(k - bar.n)
+
+    return tick
+
+
 class _NoBar:
+    n = 0
+    total = None
+
     def update(self, *_args, **_kwargs) -> None: ...
 
     def set_postfix_str(self, *_args, **_kwargs) -> None: ...
@@ -426,12 +439,7 @@ def track(
 
     def run(perturb, bar_desc):
         bar = progress_bar(progress, desc=bar_desc, total=steps, unit="step")
-        last = [0]
-
-        def tick(k, total):
-            bar.update(k - last[0])
-            last[0] = k
-
+        tick = bar_callback(bar)
         try:
             x0 = (
                 scenario.initial_state(opt.x[0])
@@ -544,10 +552,7 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
     cl = run.closed_loop
     n = len(cl.t)
     bar = progress_bar(progress, desc="render video", unit="frame")
-
-    def tick(k, total):
-        bar.total = total
-        bar.update(k - bar.n)
+    tick = bar_callback(bar)
 
     try:
         return render.render_video(
@@ -610,10 +615,7 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
             }
         )
     bar = progress_bar(progress, desc="render video", unit="frame")
-
-    def tick(k, total):
-        bar.total = total
-        bar.update(k - bar.n)
+    tick = bar_callback(bar)
 
     options = options or render.VideoOptions()
     try:
