@@ -13,7 +13,10 @@
   a negligible inertia); the link and every visual geom carry no mass. Contacts are
   disabled: nothing but the rotors, gravity (and, in variants, air) acts on the flight.
   Actuators: Fl and Fr, thrust [N] along the body z axis at -l and +l on the body x axis,
-  so Fs = Fl + Fr and Fd = Fr - Fl.
+  so Fs = Fl + Fr and Fd = Fr - Fl. A rotor pushes, it cannot pull: each thrust lies in
+  [0, F_max] with F_max = (M + m) g = 0.66708 N (thrust-to-weight ratio 2), which MuJoCo
+  enforces by clamping ctrl to ctrlrange (quadmj's Params.F_max, Mismatch.rotor_max and
+  --rotor-limits off change it through MjSpec).
 -->
 <mujoco model="quadrotor_load">
   <compiler angle="radian" autolimits="true"/>
@@ -82,7 +85,7 @@
   </worldbody>
 
   <actuator>
-    <motor name="Fl" site="rotor_left" gear="0 0 1 0 0 0"/>
-    <motor name="Fr" site="rotor_right" gear="0 0 1 0 0 0"/>
+    <motor name="Fl" site="rotor_left" gear="0 0 1 0 0 0" ctrllimited="true" ctrlrange="0 0.66708"/>
+    <motor name="Fr" site="rotor_right" gear="0 0 1 0 0 0" ctrllimited="true" ctrlrange="0 0.66708"/>
   </actuator>
 </mujoco>

@@ -15,6 +15,11 @@
     explicit Euler (the design model) and MuJoCo's integrators, each against the continuous
     solution (the analytic f integrated by RK4 with 64 sub-steps per sample). Shows how the
     plant-model mismatch scales with dt; informational, not a pass/fail criterion.
+
+(a) to (c) compare the physics, so MuJoCo's clamping of ctrl to ``ctrlrange`` is switched
+off while they run (random inputs may lie outside the rotor limits). The rotor limits are
+reported beside them (``rotor_range``) and compared with the design's F_max: a model
+whose limits differ from ``params.rotor_max`` fails the check.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import numpy as np
 
 from quadmj import model as qm
 from quadmj.params import Params
+from quadmj.rotors import from_rotors
 from quadmj.twin import TwinMap, load_model
 
 __all__ = ["ModelCheck", "check_model"]
@@ -56,6 +62,18 @@ class ModelCheck:
     order_tol: float
     rollout_horizon_s: float
     rollout_table: tuple[dict, ...]
+    rotor_range: tuple[tuple[float, float], ...] = ()
+    rotor_max_expected: float | None = None
+
+    @property
+    def rotor_passed(self) -> bool:
+        """The rotors' thrust ranges are [0, params.rotor_max] (or the check was not asked)."""
+        if self.rotor_max_expected is None:
+            return True
+        return all(
+            abs(lo) <= 1e-9 and abs(hi - self.rotor_max_expected) <= 1e-6 * self.rotor_max_expected
+            for lo, hi in self.rotor_range
+        )
 
     @property
     def accel_passed(self) -> bool:
@@ -67,11 +85,17 @@ class ModelCheck:
 
     @property
     def passed(self) -> bool:
-        return self.accel_passed and self.lin_passed
+        return self.accel_passed and self.lin_passed and self.rotor_passed
 
     def to_dict(self) -> dict:
         out = dataclasses.asdict(self)
-        out.update(accel_passed=self.accel_passed, lin_passed=self.lin_passed, passed=self.passed)
+        out.update(
+            accel_passed=self.accel_passed,
+            lin_passed=self.lin_passed,
+            rotor_passed=self.rotor_passed,
+            passed=self.passed,
+        )
+        out["rotor_range"] = [list(r) for r in self.rotor_range]
         out["rollout_table"] = list(self.rollout_table)
         return out
 
@@ -90,6 +114,19 @@ class ModelCheck:
         ]
         for dt, err in zip(self.lin_dts, self.lin_max_error):
             lines.append(f"      dt = {dt:<8g} max|A_mj-A|+max|B_mj-B| = {err:.3e}")
+        limits = ", ".join(
+            f"{name} [{lo:g}, {hi:g}] N" for name, (lo, hi) in zip(("Fl", "Fr"), self.rotor_range)
+        )
+        expected = (
+            f"[0, {self.rotor_max_expected:.5g}] N" if self.rotor_max_expected is not None else "-"
+        )
+        lines.append(
+            f"rotor thrust limits: {limits or 'none'}   expected {expected}  "
+            f"{ok[self.rotor_passed]}"
+        )
+        if not self.rollout_table:
+            lines += ["", f"twin agrees with the analytic model: {'yes' if self.passed else 'NO'}"]
+            return "\n".join(lines)
         lines += [
             "",
             f"(c) open-loop rollouts over {self.rollout_horizon_s:g} s, max state deviation "
@@ -167,7 +204,7 @@ def _mujoco_rollout(mj_model, tmap: TwinMap, x0, U, dt, integrator) -> np.ndarra
 
 
 def check_model(
-    path: str | os.PathLike | None = None,
+    path: str | os.PathLike | mujoco.MjModel | None = None,
     *,
     params: Params | None = None,
     samples: int = 1000,
@@ -176,16 +213,52 @@ def check_model(
     accel_tol: float = 1e-6,
     order_tol: float = 1.8,
     rollout_horizon: float = 1.0,
+    rollouts: bool = True,
+    rotor_limits: bool | None = None,
 ) -> ModelCheck:
-    """Compare the MJCF at ``path`` (default: the shipped twin) with the analytic model."""
+    """Compare the MJCF at ``path`` (default: the shipped twin; or a compiled model) with
+    the analytic model at ``params``. ``rollouts=False`` skips (c) (a quick check).
+    ``rotor_limits``: True requires rotor ranges [0, params.rotor_max], False none, None
+    (default) checks them when the model limits its rotors."""
     params = params or Params()
     dt = qm.check_dt(dt)
     if samples < 1:
         raise ValueError(f"samples must be >= 1, got {samples}")
-    mj_model = load_model(path)
+    if isinstance(path, mujoco.MjModel):
+        mj_model, path = path, "(compiled model)"
+    else:
+        mj_model = load_model(path)
     tmap = TwinMap(mj_model)
     data = mujoco.MjData(mj_model)
     rng = np.random.default_rng(seed)
+    limited = bool(np.all(np.isfinite(tmap.thrust_range)))
+    expect_limits = limited if rotor_limits is None else rotor_limits
+    saved_flags = mj_model.opt.disableflags
+    mj_model.opt.disableflags = saved_flags | mujoco.mjtDisableBit.mjDSBL_CLAMPCTRL
+    try:
+        return _check(
+            mj_model,
+            tmap,
+            data,
+            rng,
+            path,
+            params,
+            samples,
+            dt,
+            accel_tol,
+            order_tol,
+            rollout_horizon,
+            rollouts,
+            expect_limits,
+        )
+    finally:
+        mj_model.opt.disableflags = saved_flags
+
+
+def _check(
+    mj_model, tmap, data, rng, path, params, samples, dt, accel_tol, order_tol,
+    rollout_horizon, rollouts, expect_limits,
+) -> ModelCheck:  # fmt: skip
 
     # (a) accelerations
     X, U = _random_samples(rng, samples)
@@ -202,6 +275,10 @@ def check_model(
 
     # (b) linearizations at a few states, three step sizes
     Xl, Ul = _random_samples(rng, 8)
+    if np.all(np.isfinite(tmap.thrust_range)):
+        # finite differences of a limited ctrl are one-sided near its range: stay inside
+        lo, hi = tmap.thrust_range[:, 0], tmap.thrust_range[:, 1]
+        Ul = from_rotors(lo + (hi - lo) * rng.uniform(0.1, 0.9, (len(Xl), 2)))
     dts = (dt, dt / 2, dt / 4)
     nv, na = mj_model.nv, mj_model.na
     rows = np.concatenate([tmap.dof_adr, nv + tmap.dof_adr])
@@ -238,7 +315,7 @@ def check_model(
     x0 = np.zeros(qm.NX)
     x0[2], x0[3] = 0.3, 0.25
     table = []
-    for h in (0.02, 0.01, 0.005, 0.0025):
+    for h in (0.02, 0.01, 0.005, 0.0025) if rollouts else ():
         n = round(rollout_horizon / h)
         t = np.arange(n) * h
         Uz = np.column_stack(
@@ -268,4 +345,6 @@ def check_model(
         order_tol=order_tol,
         rollout_horizon_s=rollout_horizon,
         rollout_table=tuple(table),
+        rotor_range=tuple((float(lo), float(hi)) for lo, hi in tmap.thrust_range),
+        rotor_max_expected=params.rotor_max if expect_limits else None,
     )

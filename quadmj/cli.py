@@ -93,6 +93,10 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
                 ("solve time", f"{res.solve_time_s * 1e3:.1f} ms"),
                 ("method", f"{task.newton.method}, Armijo c = {task.newton.armijo_c:g}"),
                 ("message", res.message),
+                (
+                    "rotor limits" if run.rotor_limits()["within"] else "WARNING",
+                    run.rotor_limits()["message"],
+                ),
             ]
         )
         print("files:")
@@ -111,6 +115,7 @@ def _track_settings(args: argparse.Namespace):
         mismatch=Mismatch.parse(args.mismatch),
         noise_std=args.noise,
         seed=args.seed,
+        disturbances=tuple(args.disturb or ()),
     )
     mpc = MPCSettings(horizon=args.horizon, weights=args.mpc_weights)
     ics = () if args.no_ics else (tuple(args.ic) if args.ic else DEFAULT_ICS)
@@ -119,11 +124,15 @@ def _track_settings(args: argparse.Namespace):
         plant=args.plant,
         model_path=args.model,
         scenario=scenario,
+        rotor_limits=args.rotor_limits == "on",
+        anti_windup=not args.no_anti_windup,
         integral=not args.no_integral,
         terminal=args.terminal,
         mpc=mpc,
         ics=ics,
         duration=args.sim_duration,
+        tol=args.tol,
+        tol_window=args.tol_window,
     )
 
 
@@ -208,45 +217,80 @@ def _cmd_track(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(_jsonable(summary), indent=2))
     elif not args.quiet:
-        m = run.metrics
-        print(
-            f"task {task.name}: {summary['controller']} on {summary['plant']} "
-            f"({summary['scenario']}): {summary['status']}"
-        )
-        rows = [
-            (
-                "optimal cost",
-                f"{run.optimization.cost:.10g} ({run.optimization.iterations} "
-                f"Newton iterations, {run.optimization.solve_time_s * 1e3:.0f} ms)",
-            ),
-            ("final position error", f"{m['final_error'] * 1e3:.3f} mm"),
-            ("max position error", f"{m['max_error'] * 1e3:.1f} mm"),
-            ("rms position error", f"{m['rms_error'] * 1e3:.2f} mm"),
-            ("error after 5 s (max)", _mm(m["max_error_after_s"]["value"])),
-            (
-                "settling (< 5 mm)",
-                "never" if m["settling_time_s"] is None else f"{m['settling_time_s']:.2f} s",
-            ),
-            (
-                "closed loop",
-                f"{run.closed_loop.wall_time_s:.2f} s wall, "
-                f"{summary['real_time_factor']:.0f}x real time",
-            ),
-        ]
-        if "solve_time_ms" in m:
-            s_ = m["solve_time_ms"]
-            rows.append(
-                (
-                    "MPC solve (OSQP)",
-                    f"p50 {s_['p50']:.3f} ms, p99 {s_['p99']:.3f} ms, "
-                    f"max {s_['max']:.2f} ms; "
-                    f"{len(m['qp_failures'])} failed QPs",
-                )
-            )
-        _print_table(rows)
-        print("files:")
-        _print_table([(k, str(v)) for k, v in run.files.items()])
+        _print_track_table(run, summary)
     return EXIT_OK if run.ok else EXIT_FAILED
+
+
+def _print_track_table(run, summary: dict) -> None:
+    m, v = run.metrics, run.verdict
+    print(
+        f"task {run.task.name}: {summary['controller']} on {summary['plant']} "
+        f"({summary['scenario']}): {v.verdict.upper()}"
+    )
+    limits = (
+        "off (the report's unlimited rotors)"
+        if v.rotor_max_thrust is None
+        else f"[0, {v.rotor_max_thrust:.3f}] N per rotor; saturated in "
+        f"{100 * v.saturation_share:.1f} % of steps; asked up to "
+        f"{v.max_limit_excess:.3f} N beyond"
+    )
+    rows = [
+        ("verdict", f"{v.verdict} (tolerance {v.tol * 1e3:g} mm over the last {v.window:g} s)"),
+        *[("", reason) for reason in v.reasons],
+        (
+            "optimal cost",
+            f"{run.optimization.cost:.10g} ({run.optimization.iterations} "
+            f"Newton iterations, {run.optimization.solve_time_s * 1e3:.0f} ms)",
+        ),
+        ("final position error", f"{m['final_error'] * 1e3:.3f} mm"),
+        ("max position error", f"{m['max_error'] * 1e3:.1f} mm"),
+        ("rms position error", f"{m['rms_error'] * 1e3:.2f} mm"),
+        ("error after 5 s (max)", _mm(m["max_error_after_s"]["value"])),
+        (
+            "settling (< 5 mm)",
+            "never" if m["settling_time_s"] is None else f"{m['settling_time_s']:.2f} s",
+        ),
+        ("rotor limits", limits),
+        ("load swing", f"max {v.swing_max:.3f} rad, residual +-{v.swing_residual:.4f} rad"),
+        (
+            "closed loop",
+            f"{run.closed_loop.wall_time_s:.2f} s wall, "
+            f"{summary['real_time_factor']:.0f}x real time",
+        ),
+    ]
+    if "solve_time_ms" in m:
+        s_ = m["solve_time_ms"]
+        rows.append(
+            (
+                "MPC solve",
+                f"p50 {s_['p50']:.3f} ms, p99 {s_['p99']:.3f} ms, max {s_['max']:.2f} ms; "
+                f"{v.qp_failures} failed QPs, {v.deadline_misses} deadline misses",
+            )
+        )
+    opt_limits = summary["optimum_rotor_limits"]
+    if not opt_limits["within"]:
+        rows.append(("WARNING", f"the optimal trajectory: {opt_limits['message']}"))
+    check = summary["model_check"]
+    if not check.get("passed", True):
+        rows.append(
+            (
+                "WARNING",
+                f"the plant's model ({check['model']}) fails check-model against the design "
+                "parameters (run quadmj check-model --model FILE)",
+            )
+        )
+    for ic in summary["initial_conditions"]:
+        label = ", ".join(f"{k}0 {val:+g}" for k, val in ic["perturbation"].items())
+        rows.append(
+            (
+                f"from {label or 'x*_0'}",
+                f"{ic['verdict']}: final {ic['final_error'] * 1e3:.3f} mm, max "
+                f"{ic['max_error'] * 1e3:.1f} mm",
+            )
+        )
+    _print_table(rows)
+    print("files:")
+    _print_table([(k, str(val)) for k, val in run.files.items()])
 
 
 def _mm(value) -> str:
@@ -391,10 +435,12 @@ def _build_parser() -> argparse.ArgumentParser:
         help="track the optimal trajectory with LQR or MPC in MuJoCo (the main job)",
         description=(
             "Optimize the task, design a tracking controller on the analytic model (time-"
-            "varying LQR with integral action, or OSQP MPC) and run it closed loop in the "
-            "MuJoCo twin (or on the model) from the report's perturbed start; write "
-            "closed_loop.npz, summary.json, plots and an MP4 video. Exit code 1 when the "
-            "run fails (the optimization does not converge or the closed loop diverges)."
+            "varying LQR with integral action, or MPC) and run it closed loop in the "
+            "MuJoCo twin (or on the model) from the report's perturbed start, rotors limited "
+            "to [0, F_max]; write closed_loop.npz, summary.json, plots and an MP4 video. "
+            "The verdict: tracked (position error <= --tol over the last --tol-window s), "
+            "offset or diverged. Exit code 1 unless tracked (or when the optimization does "
+            "not converge)."
         ),
         epilog=(
             "examples:\n"
@@ -403,6 +449,8 @@ def _build_parser() -> argparse.ArgumentParser:
             "  quadmj track --task 2 --mismatch load_mass=1.3 --no-integral\n"
             "  quadmj track --task 2 --perturb theta=0.1 --plant model\n"
             "  quadmj track --task 2 --model my_twin.xml --mismatch air_density=1.2,wind=2\n"
+            "  quadmj track --task 2 --disturb impulse:load:fx=0.05,t=10\n"
+            "  quadmj track --task 2 --rotor-limits off   # the report's unlimited rotors\n"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -434,7 +482,7 @@ def _build_parser() -> argparse.ArgumentParser:
         "--mismatch",
         metavar="NAME=VALUE,...",
         help="plant changes: load_mass, link_length, drone_mass, drone_inertia, "
-        "rotor_arm (scales), air_density, wind, gust, gust_period, "
+        "rotor_arm, rotor_max (scales), air_density, wind, gust, gust_period, "
         "actuator_lag, seed",
     )
     p.add_argument(
@@ -445,6 +493,39 @@ def _build_parser() -> argparse.ArgumentParser:
         help="Gaussian sensor noise std on every state (default 0)",
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    p.add_argument(
+        "--disturb",
+        action="append",
+        metavar="KIND:BODY:NAME=VALUE,...",
+        help="external force on the drone or load: impulse (N s), step or periodic (N), e.g. "
+        "impulse:load:fx=0.05,t=10 or step:drone:fx=0.02,t=5,duration=2 (repeatable)",
+    )
+    p.add_argument(
+        "--rotor-limits",
+        choices=("on", "off"),
+        default="on",
+        help="each rotor's thrust in [0, F_max], F_max = (M+m) g by default, set with "
+        "--set params.F_max=... (default on; off: the report's unlimited rotors)",
+    )
+    p.add_argument(
+        "--no-anti-windup",
+        action="store_true",
+        help="LQR: keep integrating while a rotor is saturated",
+    )
+    p.add_argument(
+        "--tol",
+        type=_positive_float,
+        default=0.005,
+        metavar="M",
+        help="verdict: position error tolerance [m] (default 0.005)",
+    )
+    p.add_argument(
+        "--tol-window",
+        type=_positive_float,
+        default=5.0,
+        metavar="S",
+        help="verdict: over the last S seconds of the run (default 5)",
+    )
     p.add_argument(
         "--no-integral", action="store_true", help="plain TV-LQR (the report's), no integral action"
     )

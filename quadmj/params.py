@@ -27,6 +27,9 @@ class Params:
       g: gravitational acceleration [m/s^2].
       L: length of the massless link from the drone's centre of mass to the load [m].
       l: rotor arm, distance of each rotor from the drone's centre of mass [m].
+      F_max: the largest thrust of one rotor [N]; None (default) means (M + m) g, a
+        thrust-to-weight ratio of 2 for the two rotors together. Each rotor pushes with
+        a thrust in [0, F_max] (it cannot pull).
     """
 
     M: float = 0.028
@@ -35,10 +38,13 @@ class Params:
     g: float = 9.81
     L: float = 0.2
     l: float = 0.05
+    F_max: float | None = None
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
+            if field.name == "F_max" and value is None:
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
                 raise InputError(
                     f"Params.{field.name} must be a real number, got {type(value).__name__}"
@@ -47,8 +53,8 @@ class Params:
                 raise InputError(f"Params.{field.name} must be finite, got {value!r}")
             if value <= 0:
                 raise InputError(
-                    f"Params.{field.name} must be positive (a mass, inertia, length or "
-                    f"gravity), got {value!r}"
+                    f"Params.{field.name} must be positive (a mass, inertia, length, "
+                    f"gravity or thrust), got {value!r}"
                 )
             object.__setattr__(self, field.name, float(value))
 
@@ -56,6 +62,11 @@ class Params:
     def hover_thrust(self) -> float:
         """Total thrust that holds the system still, (M + m) g [N]."""
         return (self.M + self.m) * self.g  # the same expression as in model.f_into
+
+    @property
+    def rotor_max(self) -> float:
+        """The largest thrust of one rotor [N]: F_max, or (M + m) g when it is None."""
+        return self.hover_thrust if self.F_max is None else self.F_max
 
     def replace(self, **changes: float) -> Params:
         """A copy with some fields changed (validated again)."""

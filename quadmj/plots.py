@@ -239,12 +239,45 @@ def plot_tracking_errors(path, t, errors: Mapping[str, np.ndarray], *, title: st
     return _save(fig, path)
 
 
-def plot_inputs(path, t, u, u_opt, *, lower=None, upper=None, title: str) -> pathlib.Path:
-    """Inputs u: [N-1, 2] against u_opt with the bounds (lower, upper: [2]) if given."""
+def plot_inputs(
+    path,
+    t,
+    u,
+    u_opt,
+    *,
+    lower=None,
+    upper=None,
+    rotor_max=None,
+    u_cmd=None,
+    title: str,
+) -> pathlib.Path:
+    """Inputs u: [N-1, 2] against u_opt with the bounds (lower, upper: [2]) if given; with
+    ``rotor_max`` [N] two more panels show the rotor thrusts Fl, Fr against their limits
+    [0, rotor_max], with what the controller asked for (``u_cmd`` [N-1, 2]) if it differs."""
+    from quadmj.rotors import to_rotors
+
     plt = _pyplot()
-    fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True, constrained_layout=True)
+    rows = 4 if rotor_max is not None else 2
+    fig, axes = plt.subplots(
+        rows, 1, figsize=(9, 2.75 * rows), sharex=True, constrained_layout=True
+    )
     fig.suptitle(title)
     tt = np.asarray(t)[: len(u)]
+    if rotor_max is not None:
+        f, f_opt = to_rotors(u), to_rotors(u_opt[: len(u)])
+        f_cmd = to_rotors(u_cmd) if u_cmd is not None else None
+        for j, ax in enumerate(axes[2:]):
+            ax.plot(tt, f_opt[:, j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
+            if f_cmd is not None and np.nanmax(np.abs(f_cmd - f), initial=0.0) > 1e-9:
+                ax.plot(tt, f_cmd[:, j], color=_COLORS["bound"], lw=0.8, alpha=0.7,
+                        label="asked (before the limits)")  # fmt: skip
+            ax.plot(tt, f[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
+            for level in (0.0, rotor_max):
+                ax.axhline(level, color=_COLORS["bound"], ls=":", lw=1.2)
+            ax.set_ylabel(f"{('Fl', 'Fr')[j]} [N]")
+            ax.legend(fontsize=8, loc="upper right")
+        axes[2].set_title(f"rotor thrusts, limits [0, {rotor_max:.3f}] N", fontsize=9)
+        axes = axes[:2]
     for j, ax in enumerate(axes):
         ax.plot(tt, u_opt[: len(u), j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
         ax.plot(tt, u[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
@@ -270,5 +303,5 @@ def plot_inputs(path, t, u, u_opt, *, lower=None, upper=None, title: str) -> pat
             )
         _label(ax, 8 + j)
     axes[0].legend(fontsize=8)
-    axes[-1].set_xlabel("t [s]")
+    fig.axes[-1].set_xlabel("t [s]")
     return _save(fig, path)

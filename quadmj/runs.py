@@ -94,6 +94,12 @@ class OptimizeRun:
     result: NewtonResult
     files: dict[str, pathlib.Path]
 
+    def rotor_limits(self) -> dict[str, Any]:
+        """The optimum's rotor thrusts against [0, F_max] (``quadmj.rotors.limit_margin``)."""
+        from quadmj.rotors import limit_margin
+
+        return limit_margin(self.result.u, self.task.params.rotor_max)
+
     def summary(self) -> dict[str, Any]:
         res = self.result
         return {
@@ -109,6 +115,7 @@ class OptimizeRun:
             "method": res.options.method,
             "armijo_c": res.options.armijo_c,
             "settings": self.task.to_dict(),
+            "rotor_limits": self.rotor_limits(),
             "log": [
                 {
                     "k": it.k,
@@ -251,24 +258,34 @@ DEFAULT_ICS = (
 
 @dataclasses.dataclass(frozen=True)
 class TrackSettings:
-    """How ``track`` runs. controller: lqr | mpc. plant: mujoco | model. model_path: MJCF
-    for the MuJoCo plant (default: the shipped twin). scenario: ``quadmj.sim.Scenario``.
-    integral: integral action on the position error (Qi its weight, default that of
-    ``TrackingWeights``). terminal: "dare" or
-    "QT" (``quadmj.tracking``). mpc: ``MPCSettings``. ics: extra initial perturbations
-    run for the tracking-error plot. duration: seconds to simulate (default: the whole
-    optimal trajectory)."""
+    """How ``track`` runs.
+
+    controller: lqr | mpc. plant: mujoco | model. model_path: MJCF for the MuJoCo plant
+    (default: the shipped twin, set to the task's parameters). scenario:
+    ``quadmj.sim.Scenario``. rotor_limits: each rotor's thrust in [0, F_max] in the plant
+    (MuJoCo's ctrlrange) and in the controllers (False: the report's unlimited rotors).
+    anti_windup: the LQR's conditional integration (``quadmj.tracking``). integral:
+    integral action on the position error (Qi its weight, default that of
+    ``TrackingWeights``). terminal: "dare" or "QT" (``quadmj.tracking``). mpc:
+    ``MPCSettings``. ics: extra initial perturbations run for the tracking-error plot.
+    duration: seconds to simulate (default: the whole optimal trajectory). tol [m],
+    tol_window [s]: the verdict's criterion (``quadmj.verdict``).
+    """
 
     controller: str = "lqr"
     plant: str = "mujoco"
     model_path: str | None = None
     scenario: Any = None
+    rotor_limits: bool = True
+    anti_windup: bool = True
     integral: bool = True
     Qi: tuple[float, float] | None = None
     terminal: str = "dare"
     mpc: Any = None
     ics: tuple = DEFAULT_ICS
     duration: float | None = None
+    tol: float = 0.005
+    tol_window: float = 5.0
 
     def __post_init__(self) -> None:
         from quadmj.errors import InputError
@@ -288,60 +305,148 @@ class TrackSettings:
         object.__setattr__(self, "ics", tuple(parse_perturbation(ic) for ic in self.ics))
         if self.duration is not None and not (np.isfinite(self.duration) and self.duration > 0):
             raise InputError(f"duration must be a positive number of seconds, got {self.duration}")
+        for name in ("tol", "tol_window"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (np.isfinite(value) and value > 0):
+                raise InputError(f"{name} must be a positive number, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
-class TrackRun:
-    """A tracking run: the optimization, the design, the closed loops and the files."""
+class Prepared:
+    """What every closed-loop run of one (task, settings) shares, computed once: the
+    optimal trajectory, the tracking design on the analytic model, the number of steps,
+    the optimum's rotor-limit margin and the check of the plant's model. Picklable, so a
+    campaign ships it to its workers."""
 
     task: Task
     settings: TrackSettings
     problem: Problem
     optimization: NewtonResult
     design: Any
+    steps: int
+    optimum_rotor_limits: dict
+    model_check: dict
+    timings: dict[str, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioResult:
+    """One closed-loop run: the ``ClosedLoop``, its metrics and its ``Verdict``, and the
+    plant's physical parameters."""
+
     closed_loop: Any
     metrics: dict
-    ic_runs: tuple
+    verdict: Any
+    plant: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackRun:
+    """A tracking run: the preparation, the main closed loop, the extra initial
+    conditions and the files."""
+
+    prepared: Prepared
+    result: ScenarioResult
+    ic_runs: tuple  # of (perturbation, ScenarioResult)
     files: dict[str, pathlib.Path]
     timings: dict[str, float]
 
+    # shortcuts
+    @property
+    def task(self) -> Task:
+        return self.prepared.task
+
+    @property
+    def settings(self) -> TrackSettings:
+        return self.prepared.settings
+
+    @property
+    def problem(self) -> Problem:
+        return self.prepared.problem
+
+    @property
+    def optimization(self) -> NewtonResult:
+        return self.prepared.optimization
+
+    @property
+    def design(self):
+        return self.prepared.design
+
+    @property
+    def closed_loop(self):
+        return self.result.closed_loop
+
+    @property
+    def metrics(self) -> dict:
+        return self.result.metrics
+
+    @property
+    def verdict(self):
+        return self.result.verdict
+
     @property
     def ok(self) -> bool:
-        return self.closed_loop.status == "ok"
+        """The main run tracked (``quadmj.verdict``)."""
+        return self.verdict.tracked
 
     def summary(self) -> dict[str, Any]:
-        m = self.metrics
+        m, v, cl, st = self.metrics, self.verdict, self.closed_loop, self.settings
         out = {
             "task": self.task.name,
-            "controller": self.closed_loop.controller,
-            "plant": self.closed_loop.plant,
-            "status": self.closed_loop.status,
-            "message": self.closed_loop.message,
+            "controller": cl.controller,
+            "plant": cl.plant,
+            "verdict": v.verdict,
+            "reasons": list(v.reasons),
+            "status": cl.status,
+            "message": cl.message,
             "final_error": m["final_error"],
             "max_error": m["max_error"],
             "rms_error": m["rms_error"],
-            "scenario": self.settings.scenario.describe(),
-            "perturbation": dict(self.settings.scenario.perturb),
-            "mismatch": dataclasses.asdict(self.settings.scenario.mismatch),
-            "integral_action": self.settings.integral,
+            "tol": v.tol,
+            "tol_window": v.window,
+            "window_error": v.window_error,
+            "rotor_limits": st.rotor_limits,
+            "rotor_max_thrust": v.rotor_max_thrust,
+            "saturation_share": v.saturation_share,
+            "max_limit_excess": v.max_limit_excess,
+            "max_box_excess": v.max_box_excess,
+            "swing_max": v.swing_max,
+            "swing_residual": v.swing_residual,
+            "feasible": v.feasible,
+            "qp_failures": v.qp_failures,
+            "deadline_misses": v.deadline_misses,
+            "scenario": st.scenario.describe(),
+            "perturbation": dict(st.scenario.perturb),
+            "mismatch": dataclasses.asdict(st.scenario.mismatch),
+            "disturbances": [dataclasses.asdict(d) for d in st.scenario.disturbances],
+            "integral_action": st.integral,
+            "anti_windup": st.anti_windup,
+            "model_path": str(st.model_path or ""),
+            "model_check": self.prepared.model_check,
+            "plant_params": self.result.plant,
+            "design_params": self.task.params.to_dict(),
             "optimal_cost": self.optimization.cost,
             "optimization_status": self.optimization.status.value,
-            "closed_loop_wall_time_s": self.closed_loop.wall_time_s,
-            "real_time_factor": float(
-                self.closed_loop.t[-1] / max(self.closed_loop.wall_time_s, 1e-12)
-            ),
+            "optimum_rotor_limits": self.prepared.optimum_rotor_limits,
+            "closed_loop_wall_time_s": cl.wall_time_s,
+            "real_time_factor": float(cl.t[-1] / max(cl.wall_time_s, 1e-12)),
             "timings_s": self.timings,
             "metrics": m,
             "initial_conditions": [
-                {"perturbation": ic, "status": cl.status, **_short_metrics(met)}
-                for ic, cl, met in self.ic_runs
+                {
+                    "perturbation": ic,
+                    "status": r.closed_loop.status,
+                    "verdict": r.verdict.verdict,
+                    "reasons": list(r.verdict.reasons),
+                    **_short_metrics(r.metrics),
+                }
+                for ic, r in self.ic_runs
             ],
             "files": {k: str(v) for k, v in self.files.items()},
         }
         if "solve_time_ms" in m:
             out["solve_time_ms"] = m["solve_time_ms"]
             out["osqp_iterations"] = m["osqp_iterations"]
-            out["qp_failures"] = len(m["qp_failures"])
         return out
 
 
@@ -349,17 +454,28 @@ def _short_metrics(m: dict) -> dict:
     return {k: m[k] for k in ("final_error", "max_error", "rms_error", "settling_time_s")}
 
 
-def make_plant(settings: TrackSettings, *, dt: float, params):
-    """The plant of ``settings``: the MuJoCo twin (or its file / variant) or the model."""
+def make_plant(settings: TrackSettings, *, dt: float, params, scenario=None):
+    """The plant of ``settings`` facing ``scenario`` (default ``settings.scenario``): the
+    MuJoCo twin set to ``params`` (or the MJCF file as it is) with the scenario's
+    mismatch and disturbances, or the analytic model with the mismatch's parameters."""
     from quadmj.errors import InputError
     from quadmj.sim import ModelPlant, MujocoPlant
 
-    mm = settings.scenario.mismatch
+    scenario = scenario or settings.scenario
+    mm = scenario.mismatch
     if settings.plant == "mujoco":
-        return MujocoPlant(dt=dt, model=settings.model_path, mismatch=mm)
-    if mm.air_density or mm.actuator_lag:
+        return MujocoPlant(
+            dt=dt,
+            model=settings.model_path,
+            mismatch=mm,
+            params=params,
+            rotor_limits=settings.rotor_limits,
+            disturbances=scenario.disturbances,
+        )
+    if mm.air_density or mm.actuator_lag or scenario.disturbances:
         raise InputError(
-            "air, wind and actuator lag exist only in the MuJoCo plant (--plant mujoco)"
+            "air, wind, actuator lag and force disturbances exist only in the MuJoCo plant "
+            "(--plant mujoco)"
         )
     return ModelPlant(
         dt=dt,
@@ -369,17 +485,140 @@ def make_plant(settings: TrackSettings, *, dt: float, params):
             M=params.M * mm.drone_mass,
             J=params.J * mm.drone_inertia,
             l=params.l * mm.rotor_arm,
+            F_max=params.rotor_max * mm.rotor_max,
         ),
+        rotor_limits=settings.rotor_limits,
     )
 
 
 def make_controller(settings: TrackSettings, design):
+    """The controller of ``settings`` on ``design``; it knows the design's rotor limit
+    (the nominal F_max: a controller does not know the plant's mismatch)."""
     from quadmj.mpc import MPCController
     from quadmj.tracking import LQRController
 
     if settings.controller == "mpc":
         return MPCController(design, settings.mpc)
-    return LQRController(design)
+    rotor_max = design.params.rotor_max if settings.rotor_limits else None
+    return LQRController(design, rotor_max=rotor_max, anti_windup=settings.anti_windup)
+
+
+def prepare(task: Task, settings: TrackSettings | None = None, *, progress: bool = False):
+    """Optimize ``task`` and design its tracking controller (``Prepared``). Raises
+    ``RunFailed`` when Newton does not converge."""
+    import time
+
+    from quadmj.rotors import limit_margin
+    from quadmj.tracking import TrackingWeights, design_tracking
+
+    settings = settings or TrackSettings()
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    problem, opt = solve_task(task, progress=progress)
+    timings["optimize"] = time.perf_counter() - t0
+    if not opt.converged:
+        raise RunFailed(f"the optimal trajectory was not found: {opt.message}")
+    t0 = time.perf_counter()
+    weights = TrackingWeights.from_task(task, Qi=settings.Qi)
+    design = design_tracking(
+        opt.x,
+        opt.u,
+        weights=weights,
+        dt=task.dt,
+        params=task.params,
+        integral=settings.integral,
+        terminal=settings.terminal,
+        pad=settings.mpc.horizon,
+    )
+    timings["design"] = time.perf_counter() - t0
+    steps = len(opt.u)
+    if settings.duration is not None:
+        wanted = round(settings.duration / task.dt)
+        if wanted > steps:
+            print(
+                f"quadmj: the trajectory lasts {steps * task.dt:g} s; simulating that, not "
+                f"{settings.duration:g} s",
+                file=sys.stderr,
+            )
+        steps = max(1, min(steps, wanted))
+    t0 = time.perf_counter()
+    check = _model_check(settings, task.params)
+    timings["check_model"] = time.perf_counter() - t0
+    return Prepared(
+        task=task,
+        settings=settings,
+        problem=problem,
+        optimization=opt,
+        design=design,
+        steps=steps,
+        optimum_rotor_limits=limit_margin(opt.u, task.params.rotor_max),
+        model_check=check,
+        timings=timings,
+    )
+
+
+def _model_check(settings: TrackSettings, params) -> dict:
+    """A quick ``check_model`` (accelerations, linearization, rotor limits) of the plant's
+    model before any mismatch: the shipped twin set to ``params``, or the user's MJCF."""
+    if settings.plant != "mujoco":
+        return {"model": "analytic", "passed": True, "note": "the plant is the design model"}
+    from quadmj.checkmodel import check_model
+    from quadmj.variants import make_variant
+
+    if settings.model_path is None:
+        model = make_variant(None, params=params, rotor_limits=settings.rotor_limits)
+        label = "shipped twin set to the design parameters"
+    else:
+        model, label = settings.model_path, str(settings.model_path)
+    res = check_model(
+        model,
+        params=params,
+        samples=200,
+        rollouts=False,
+        rotor_limits=settings.rotor_limits,
+    )
+    return {
+        "model": label,
+        "passed": res.passed,
+        "accel_max_rel_error": res.accel_max_rel_error,
+        "lin_order": res.lin_order,
+        "rotor_range": [list(r) for r in res.rotor_range],
+        "rotor_passed": res.rotor_passed,
+    }
+
+
+def simulate(prepared: Prepared, scenario=None, *, steps: int | None = None, progress=None):
+    """One closed-loop run of ``scenario`` (default: the settings' own) on ``prepared``:
+    a fresh plant and controller, the loop, its metrics and verdict (``ScenarioResult``).
+    ``progress(k, total)`` is called as the loop advances."""
+    from quadmj.metrics import tracking_metrics
+    from quadmj.sim import run_closed_loop
+    from quadmj.verdict import judge
+
+    st, task, opt = prepared.settings, prepared.task, prepared.optimization
+    scenario = scenario or st.scenario
+    plant = make_plant(st, dt=task.dt, params=task.params, scenario=scenario)
+    controller = make_controller(st, prepared.design)
+    cl = run_closed_loop(
+        plant,
+        controller,
+        x0=scenario.initial_state(opt.x[0]),
+        x_opt=opt.x,
+        u_opt=opt.u,
+        steps=prepared.steps if steps is None else steps,
+        noise_std=scenario.noise_std,
+        seed=scenario.seed,
+        progress=progress,
+    )
+    box = dict(x_min=st.mpc.x_min, x_max=st.mpc.x_max)
+    metrics = tracking_metrics(cl, **box, u_min=st.mpc.u_min, u_max=st.mpc.u_max)
+    verdict = judge(cl, tol=st.tol, window=st.tol_window, **box)
+    params = (
+        plant.physical_params()
+        if hasattr(plant, "physical_params")
+        else {**plant.params.to_dict(), "rotor_max": plant.rotor_max}
+    )
+    return ScenarioResult(closed_loop=cl, metrics=metrics, verdict=verdict, plant=params)
 
 
 def track(
@@ -399,106 +638,32 @@ def track(
     """
     import time
 
-    from quadmj.metrics import tracking_metrics
-    from quadmj.sim import hold_last, run_closed_loop
-    from quadmj.tracking import TrackingWeights, design_tracking
-
     settings = settings or TrackSettings()
-    timings: dict[str, float] = {}
     out = ensure_dir(out_dir) if out_dir is not None else None
-    t0 = time.perf_counter()
-    problem, opt = solve_task(task, progress=progress)
-    timings["optimize"] = time.perf_counter() - t0
-    if not opt.converged:
-        raise RunFailed(f"the optimal trajectory was not found: {opt.message}")
-    t0 = time.perf_counter()
-    weights = TrackingWeights.from_task(task, Qi=settings.Qi)
-    design = design_tracking(
-        opt.x,
-        opt.u,
-        weights=weights,
-        dt=task.dt,
-        params=task.params,
-        integral=settings.integral,
-        terminal=settings.terminal,
-        pad=settings.mpc.horizon,
-    )
-    plant = make_plant(settings, dt=task.dt, params=task.params)
-    controller = make_controller(settings, design)
-    timings["design"] = time.perf_counter() - t0
-    steps = len(opt.u)
-    if settings.duration is not None:
-        steps = max(1, min(steps, round(settings.duration / task.dt)))
-    scenario = settings.scenario
-    bounds = dict(
-        x_min=settings.mpc.x_min,
-        x_max=settings.mpc.x_max,
-        u_min=settings.mpc.u_min,
-        u_max=settings.mpc.u_max,
-    )
+    prepared = prepare(task, settings, progress=progress)
+    timings = dict(prepared.timings)
 
-    def run(perturb, bar_desc):
-        bar = progress_bar(progress, desc=bar_desc, total=steps, unit="step")
-        tick = bar_callback(bar)
+    def run(scenario, bar_desc):
+        bar = progress_bar(progress, desc=bar_desc, total=prepared.steps, unit="step")
         try:
-            x0 = (
-                scenario.initial_state(opt.x[0])
-                if perturb is None
-                else _perturbed(opt.x[0], perturb)
-            )
-            return run_closed_loop(
-                plant,
-                controller,
-                x0=x0,
-                x_opt=opt.x,
-                u_opt=opt.u,
-                steps=steps,
-                noise_std=scenario.noise_std,
-                seed=scenario.seed,
-                progress=tick,
-            )
+            return simulate(prepared, scenario, progress=bar_callback(bar))
         finally:
             bar.close()
 
     t0 = time.perf_counter()
-    cl = run(None, f"{settings.controller} on {settings.plant}")
+    result = run(settings.scenario, f"{settings.controller} on {settings.plant}")
     timings["simulate"] = time.perf_counter() - t0
-    metrics = tracking_metrics(cl, **bounds)
-    ic_runs = []
     t0 = time.perf_counter()
-    for ic in settings.ics:
-        cl_ic = run(ic, "other initial conditions")
-        ic_runs.append((ic, cl_ic, tracking_metrics(cl_ic, **bounds)))
+    ic_runs = tuple(
+        (ic, run(dataclasses.replace(settings.scenario, perturb=ic), "other initial conditions"))
+        for ic in settings.ics
+    )
     timings["initial_conditions"] = time.perf_counter() - t0
     files: dict[str, pathlib.Path] = {}
-    run_ = TrackRun(
-        task, settings, problem, opt, design, cl, metrics, tuple(ic_runs), files, timings
-    )
+    run_ = TrackRun(prepared, result, ic_runs, files, timings)
     if out is None:
         return run_
-    n = len(cl.t)
-    arrays = {
-        "t": cl.t,
-        "x": cl.x,
-        "u": cl.u,
-        "x_meas": cl.x_meas,
-        "x_opt": cl.x_opt,
-        "u_opt": cl.u_opt,
-        "x_ref": hold_last(problem.reference.x, n),
-        "u_ref": hold_last(problem.reference.u, max(n - 1, 0)),
-        "dt": np.float64(task.dt),
-        "controller": np.array(cl.controller),
-        "plant": np.array(cl.plant),
-        "status": np.array(cl.status),
-        "task": np.array(task.name),
-        "mismatch": np.array(json.dumps(dataclasses.asdict(scenario.mismatch))),
-        "model_path": np.array(str(settings.model_path or "")),
-        "ic_labels": np.array([_ic_label(ic) for ic, _, _ in ic_runs]),
-        "ic_errors": np.array([hold_last(c.error, n) for _, c, _ in ic_runs]).reshape(
-            len(ic_runs), n, 8
-        ),
-    }
-    files["closed_loop"] = save_npz(out / "closed_loop.npz", arrays)
+    files["closed_loop"] = save_npz(out / "closed_loop.npz", closed_loop_arrays(run_))
     if plots:
         t0 = time.perf_counter()
         files.update(write_track_plots(out, run_))
@@ -512,13 +677,20 @@ def track(
             video_path or out / f"task{task.name}_{settings.controller}_{settings.plant}.mp4"
         )
         ensure_dir(path.parent)
+        plant_model = None
+        if settings.plant == "mujoco":
+            from quadmj.sim import MujocoPlant
+
+            plant_model = MujocoPlant(
+                dt=task.dt,
+                model=settings.model_path,
+                mismatch=settings.scenario.mismatch,
+                params=task.params,
+                rotor_limits=settings.rotor_limits,
+            ).model
         try:
             files["video"] = render_run(
-                path,
-                run_,
-                plant_model=getattr(plant, "model", None),
-                options=video,
-                progress=progress,
+                path, run_, plant_model=plant_model, options=video, progress=progress
             )
         except RenderUnavailable as exc:  # no OpenGL here: everything but the video
             video_error = str(exc)
@@ -530,6 +702,39 @@ def track(
         summary["video_error"] = video_error
     save_json(files["summary"], summary)
     return run_
+
+
+def closed_loop_arrays(run: TrackRun) -> dict[str, np.ndarray]:
+    """The arrays of ``closed_loop.npz`` (see the module docstring)."""
+    from quadmj.sim import hold_last
+
+    cl, st = run.closed_loop, run.settings
+    n = len(cl.t)
+    return {
+        "t": cl.t,
+        "x": cl.x,
+        "u": cl.u,
+        "u_cmd": cl.u_cmd,
+        "x_meas": cl.x_meas,
+        "x_opt": cl.x_opt,
+        "u_opt": cl.u_opt,
+        "x_ref": hold_last(run.problem.reference.x, n),
+        "u_ref": hold_last(run.problem.reference.u, max(n - 1, 0)),
+        "dt": np.float64(run.task.dt),
+        "rotor_max": np.float64(np.nan if cl.rotor_max is None else cl.rotor_max),
+        "controller": np.array(cl.controller),
+        "plant": np.array(cl.plant),
+        "status": np.array(cl.status),
+        "verdict": np.array(run.verdict.verdict),
+        "task": np.array(run.task.name),
+        "mismatch": np.array(json.dumps(dataclasses.asdict(st.scenario.mismatch))),
+        "model_path": np.array(str(st.model_path or "")),
+        "rotor_limits": np.array(st.rotor_limits),
+        "ic_labels": np.array([_ic_label(ic) for ic, _ in run.ic_runs]),
+        "ic_errors": np.array([hold_last(r.closed_loop.error, n) for _, r in run.ic_runs]).reshape(
+            len(run.ic_runs), n, 8
+        ),
+    }
 
 
 def _labels(controller: str, plant: str, settings: TrackSettings | None = None) -> dict:
@@ -562,7 +767,10 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
             model=plant_model,
             x_ref=hold_last(run.problem.reference.x, n),
             x_opt=cl.x_opt,
-            labels=_labels(cl.controller, cl.plant, run.settings),
+            labels={
+                **_labels(cl.controller, cl.plant, run.settings),
+                "verdict": run.verdict.verdict,
+            },
             options=options or render.VideoOptions(),
             progress=tick if progress else None,
         )
@@ -643,12 +851,6 @@ class RunFailed(RuntimeError):
     """A run that could not complete (the CLI's exit code 1)."""
 
 
-def _perturbed(x0, perturb) -> np.ndarray:
-    from quadmj.sim import Scenario
-
-    return Scenario(perturb=perturb).initial_state(x0)
-
-
 def _ic_label(ic: dict) -> str:
     return ", ".join(f"{k}0 {v:+g}" for k, v in ic.items()) or "unperturbed"
 
@@ -662,9 +864,11 @@ def write_track_plots(out: pathlib.Path, run: TrackRun) -> dict[str, pathlib.Pat
     label = f"{names['controller']} in {names['plant']}"
     main_label = _ic_label(dict(st.scenario.perturb))
     errors = {main_label: cl.error}
-    for ic, c, _ in run.ic_runs:
-        errors[_ic_label(ic)] = c.error
-    bounds = (st.mpc.u_min, st.mpc.u_max) if st.controller == "mpc" else (None, None)
+    for ic, r in run.ic_runs:
+        errors[_ic_label(ic)] = r.closed_loop.error
+    bounds = (None, None)
+    if st.controller == "mpc" and getattr(st.mpc, "bounds", "report") == "report":
+        bounds = (st.mpc.u_min, st.mpc.u_max)
     return {
         "tracking_plot": plots.plot_tracking(
             out / "tracking.png",
@@ -689,7 +893,9 @@ def write_track_plots(out: pathlib.Path, run: TrackRun) -> dict[str, pathlib.Pat
             cl.u_opt,
             lower=bounds[0],
             upper=bounds[1],
-            title=f"Task {run.task.name}: {label}, inputs"
-            + (" with their bounds" if bounds[0] is not None else ""),
+            rotor_max=cl.rotor_max,
+            u_cmd=cl.u_cmd,
+            title=f"Task {run.task.name}: {label}, inputs, verdict {run.verdict.verdict}"
+            + (" (with the MPC's bounds)" if bounds[0] is not None else ""),
         ),
     }

@@ -1,19 +1,24 @@
 """Plants, scenarios and the closed loop.
 
-Two plants behind one interface (``reset(x0)``, ``step(u)`` holds u for one control
-period dt, ``state()`` the true state x [8]):
+Two plants behind one interface (``reset(x0)``, ``u_applied = step(u)`` holds u for one
+control period dt, ``state()`` the true state x [8], ``rotor_max`` the rotors' thrust
+limit [N] or None):
 
-  ModelPlant    the analytic explicit-Euler model at dt (optionally other parameters);
+  ModelPlant    the analytic explicit-Euler model at dt (optionally other parameters),
+                each rotor's thrust clipped to [0, rotor_max] as MuJoCo does;
   MujocoPlant   any MJCF (the twin, a ``quadmj.variants`` variant, a user file) stepped by
                 MuJoCo at its own timestep, ``substeps`` = dt / timestep steps per control
-                period; gusts (``Mismatch.wind_at``) are written into ``model.opt.wind``
-                once per control period.
+                period. MuJoCo clamps each rotor to its actuator's ``ctrlrange``. Gusts
+                (``Mismatch.wind_at``) are written into ``model.opt.wind`` and external
+                ``Disturbance`` forces into ``data.xfrc_applied`` once per control period.
 
 ``run_closed_loop(plant, controller, x0, steps, ...)`` runs
-  x_meas = x + noise;  u = controller(t, x_meas);  plant.step(u)
-and returns a ``ClosedLoop`` with the trajectory and its metrics (``quadmj.metrics``). A
-controller output that is not finite, or a state error beyond ``max_error``, stops the
-run (status "diverged"); NaN never reaches the plant.
+  x_meas = x + noise;  u_cmd = controller(t, x_meas);  u = plant.step(u_cmd)
+and returns a ``ClosedLoop`` with the trajectory (``u`` the inputs the plant applied,
+``u_cmd`` what the controller asked for). A controller output that is not finite, a state
+that is not finite, or an error beyond the divergence bounds stops the run (status
+"diverged"); NaN never reaches the plant. ``status`` is the run's mechanics ("ok": it ran
+to the end); whether it *tracked* is ``quadmj.verdict``'s to say.
 """
 
 from __future__ import annotations
@@ -29,11 +34,14 @@ from quadmj.errors import InputError
 from quadmj.io import parse_pairs
 from quadmj.model import NX, STATE_NAMES, check_dt, rollout_into
 from quadmj.params import Params
-from quadmj.twin import TwinMap, load_model
+from quadmj.rotors import saturate
+from quadmj.twin import TwinMap
 from quadmj.variants import Mismatch, make_variant
 
 __all__ = [
+    "DIVERGENCE",
     "ClosedLoop",
+    "Disturbance",
     "ModelPlant",
     "MujocoPlant",
     "Scenario",
@@ -44,13 +52,18 @@ __all__ = [
 
 
 class ModelPlant:
-    """The design model itself: x+ = x + dt f(x, u) with ``params``."""
+    """The design model itself: x+ = x + dt f(x, u) with ``params``; each rotor's thrust
+    clipped to [0, params.rotor_max] (``rotor_limits=False``: any input, the report's)."""
 
     name = "model"
 
-    def __init__(self, *, dt: float, params: Params | None = None) -> None:
+    def __init__(
+        self, *, dt: float, params: Params | None = None, rotor_limits: bool = True
+    ) -> None:
         self.dt = check_dt(dt)
         self.params = params or Params()
+        self.rotor_max = self.params.rotor_max if rotor_limits else None
+        self.weight = self.params.hover_thrust
         self._p = self.params.as_array()
         self._buf = np.empty((2, NX))
         self.x = np.zeros(NX)
@@ -58,17 +71,103 @@ class ModelPlant:
     def reset(self, x0) -> None:
         self.x = np.array(x0, dtype=float)
 
-    def step(self, u) -> None:
-        rollout_into(self.x, np.asarray(u, dtype=float)[None], self._p, self.dt, self._buf)
+    def step(self, u) -> np.ndarray:
+        u = saturate(u, self.rotor_max)
+        rollout_into(self.x, u[None], self._p, self.dt, self._buf)
         self.x = self._buf[1].copy()
+        return u
 
     def state(self) -> np.ndarray:
         return self.x.copy()
 
 
+@dataclasses.dataclass(frozen=True)
+class Disturbance:
+    """An external force on the drone or the load (through MuJoCo's ``xfrc_applied``, at
+    the body's centre of mass, in the report's plane).
+
+    kind: "impulse" (``fx``, ``fy`` are an impulse [N s], delivered over one control
+    period at ``t``), "step" (a force [N] from ``t`` for ``duration`` s, 0 = to the end) or
+    "periodic" (fx, fy [N] times sin(2 pi (t' - t) / period) from ``t`` for ``duration``).
+    fx: along the report's x (world x); fy: along the report's y (up). body: drone | load.
+    """
+
+    kind: str
+    body: str = "load"
+    fx: float = 0.0
+    fy: float = 0.0
+    t: float = 0.0
+    duration: float = 0.0
+    period: float = 1.0
+
+    KINDS = ("impulse", "step", "periodic")
+    BODIES = ("drone", "load")
+
+    def __post_init__(self) -> None:
+        if self.kind not in self.KINDS:
+            raise InputError(f"disturbance kind must be one of {self.KINDS}, got {self.kind!r}")
+        if self.body not in self.BODIES:
+            raise InputError(f"disturbance body must be one of {self.BODIES}, got {self.body!r}")
+        for name in ("fx", "fy", "t", "duration", "period"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not np.isfinite(float(value)):
+                raise InputError(f"disturbance {name} must be a finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.t < 0 or self.duration < 0 or self.period <= 0:
+            raise InputError(
+                f"disturbance needs t >= 0, duration >= 0 and period > 0, got t={self.t}, "
+                f"duration={self.duration}, period={self.period}"
+            )
+
+    @classmethod
+    def parse(cls, text: str) -> Disturbance:
+        """``"impulse:load:fx=0.05,t=10"`` -> Disturbance (KIND:BODY:NAME=VALUE,...)."""
+        parts = text.split(":")
+        if len(parts) not in (2, 3):
+            raise InputError(
+                f"a disturbance is KIND:BODY[:NAME=VALUE,...], e.g. impulse:load:fx=0.05,t=10, "
+                f"got {text!r}"
+            )
+        values = {}
+        for key, value in parse_pairs(parts[2] if len(parts) == 3 else "", "disturbance").items():
+            if key not in ("fx", "fy", "t", "duration", "period"):
+                raise InputError(
+                    f"unknown disturbance setting {key!r}; valid: fx, fy, t, duration, period"
+                )
+            try:
+                values[key] = float(value)
+            except ValueError:
+                raise InputError(f"disturbance {key} must be a number, got {value!r}") from None
+        return cls(kind=parts[0].strip(), body=parts[1].strip(), **values)
+
+    def force(self, t: float, dt: float) -> tuple[float, float]:
+        """The force (fx, fy) [N] held over the control period [t, t + dt)."""
+        if self.kind == "impulse":
+            hit = self.t - 1e-9 <= t < self.t + dt - 1e-9
+            return (self.fx / dt, self.fy / dt) if hit else (0.0, 0.0)
+        if t < self.t - 1e-9 or (self.duration > 0 and t >= self.t + self.duration - 1e-9):
+            return (0.0, 0.0)
+        if self.kind == "step":
+            return (self.fx, self.fy)
+        k = float(np.sin(2 * np.pi * (t - self.t) / self.period))
+        return (k * self.fx, k * self.fy)
+
+    def describe(self) -> str:
+        unit = "N s" if self.kind == "impulse" else "N"
+        return f"{self.kind} ({self.fx:g}, {self.fy:g}) {unit} on the {self.body} at {self.t:g} s"
+
+
 class MujocoPlant:
-    """A MuJoCo model as the plant. ``model``: an MjModel, or a path to an MJCF, or None
-    for the shipped twin; ``mismatch`` builds a variant of the shipped (or given) model."""
+    """A MuJoCo model as the plant.
+
+    ``model``: an MjModel (used as it is), a path to an MJCF, or None for the shipped twin.
+    Unless a compiled model is given, the plant is built by ``quadmj.variants.make_variant``:
+    the shipped twin set to ``params`` (the design's parameters, so an override of the
+    design applies to the plant too), then changed by ``mismatch``; a user MJCF keeps its
+    own physical values. ``rotor_limits``: MuJoCo clamps each rotor to [0, F_max]
+    (``Params.rotor_max`` times ``mismatch.rotor_max``); False gives the report's unlimited
+    rotors. ``disturbances``: external forces (``Disturbance``).
+    """
 
     name = "mujoco"
 
@@ -78,18 +177,25 @@ class MujocoPlant:
         dt: float,
         model: mujoco.MjModel | str | None = None,
         mismatch: Mismatch | None = None,
+        params: Params | None = None,
+        rotor_limits: bool = True,
+        disturbances: tuple[Disturbance, ...] = (),
     ) -> None:
         self.dt = check_dt(dt)
         self.mismatch = mismatch or Mismatch()
         if isinstance(model, mujoco.MjModel):
-            if not self.mismatch.is_nominal:
-                raise InputError("pass either a compiled model or a mismatch, not both")
+            if not self.mismatch.is_nominal or params is not None:
+                raise InputError("pass either a compiled model or a mismatch/params, not both")
             self.model = model
-        elif not self.mismatch.is_nominal:
-            self.model = make_variant(self.mismatch, path=model)
         else:
-            self.model = load_model(model)
+            self.model = make_variant(
+                self.mismatch,
+                path=model,
+                params=params if model is None else None,
+                rotor_limits=rotor_limits,
+            )
         self.map = TwinMap(self.model)
+        self.rotor_max = self.map.rotor_max
         self.data = mujoco.MjData(self.model)
         ratio = self.dt / self.model.opt.timestep
         self.substeps = round(ratio)
@@ -98,14 +204,34 @@ class MujocoPlant:
                 f"the control period dt = {self.dt} s must be a whole multiple of the MuJoCo "
                 f"timestep {self.model.opt.timestep} s"
             )
+        self.disturbances = tuple(disturbances)
+        self._bodies = {"drone": self.map.drone_body, "load": self.map.load_body}
+        self.weight = float(
+            self.model.body_subtreemass[self.map.drone_body] * -self.model.opt.gravity[2]
+        )
         self.t = 0.0
+
+    def physical_params(self) -> dict[str, float]:
+        """What the plant is: M, m, J, L, l, g, rotor_max [SI], read from the compiled model."""
+        m = self.model
+        drone, load = self.map.drone_body, self.map.load_body
+        sites = m.actuator_trnid[self.map.ctrl_ids, 0]
+        return {
+            "M": float(m.body_mass[drone]),
+            "m": float(m.body_mass[load]),
+            "J": float(m.body_inertia[drone][1]),
+            "L": float(np.linalg.norm(m.body_ipos[load])),
+            "l": float(np.mean(np.abs(m.site_pos[sites, 0]))),
+            "g": float(-m.opt.gravity[2]),
+            "rotor_max": self.rotor_max,
+        }
 
     def reset(self, x0) -> None:
         mujoco.mj_resetData(self.model, self.data)
         self.map.set_state(self.data, x0)
         self.t = 0.0
-        if self.model.na:  # lagged rotors start at the hover thrust
-            hover_u = np.array([Params().hover_thrust, 0.0])
+        if self.model.na:  # lagged rotors start at this plant's hover thrust
+            hover_u = self.map.applied_input([self.weight, 0.0])
             self.data.act[:] = 0.0
             acts = self.model.actuator_actadr[self.map.ctrl_ids]
             self.data.act[acts] = self.map.ctrl(hover_u)
@@ -113,12 +239,22 @@ class MujocoPlant:
             self.model.opt.wind[:] = self.mismatch.wind_at(0.0)
         mujoco.mj_forward(self.model, self.data)
 
-    def step(self, u) -> None:
+    def step(self, u) -> np.ndarray:
+        """Hold u = [Fs, Fd] for one control period; returns the input MuJoCo applied."""
         if self.mismatch.is_gusty:
             self.model.opt.wind[:] = self.mismatch.wind_at(self.t)
+        if self.disturbances:
+            xfrc = self.data.xfrc_applied
+            xfrc[:] = 0.0
+            for dist in self.disturbances:
+                fx, fy = dist.force(self.t, self.dt)
+                body = self._bodies[dist.body]
+                xfrc[body, 0] += fx
+                xfrc[body, 2] += fy
         self.map.set_input(self.data, u)
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
         self.t += self.dt
+        return self.map.applied_input(u)
 
     def state(self) -> np.ndarray:
         return self.map.state(self.data)
@@ -153,8 +289,8 @@ def parse_perturbation(spec: str | Mapping[str, float] | None) -> dict[str, floa
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     """What the closed loop faces: an initial-state perturbation (added to x*_0), a plant
-    mismatch (MuJoCo plants) and Gaussian sensor noise (std per state [8] or one number,
-    seeded)."""
+    mismatch (MuJoCo plants), Gaussian sensor noise (std per state [8] or one number,
+    seeded) and external force disturbances (MuJoCo plants)."""
 
     perturb: Mapping[str, float] = dataclasses.field(
         default_factory=lambda: {"alpha": 0.3, "theta": 0.25}
@@ -162,9 +298,14 @@ class Scenario:
     mismatch: Mismatch = dataclasses.field(default_factory=Mismatch)
     noise_std: float | tuple[float, ...] = 0.0
     seed: int = 0
+    disturbances: tuple[Disturbance, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "perturb", parse_perturbation(self.perturb))
+        dists = tuple(Disturbance.parse(d) if isinstance(d, str) else d for d in self.disturbances)
+        if not all(isinstance(d, Disturbance) for d in dists):
+            raise InputError(f"disturbances must be Disturbance objects, got {dists!r}")
+        object.__setattr__(self, "disturbances", dists)
         std = np.broadcast_to(np.asarray(self.noise_std, dtype=float), (NX,))
         if not np.all(np.isfinite(std)) or np.any(std < 0):
             raise InputError(f"noise_std must be >= 0 and finite, got {self.noise_std!r}")
@@ -181,15 +322,23 @@ class Scenario:
             parts.append(self.mismatch.describe())
         if np.any(np.asarray(self.noise_std) > 0):
             parts.append(f"noise {self.noise_std}")
+        parts.extend(d.describe() for d in self.disturbances)
         return "; ".join(parts)
+
+
+#: Divergence bounds of the closed loop: a position error [m] and a pitch error [rad]
+#: beyond which a run is stopped as "diverged", and a bound on every state error.
+DIVERGENCE = {"position": 2.0, "theta": 1.5, "any": 100.0}
 
 
 @dataclasses.dataclass(frozen=True)
 class ClosedLoop:
     """A closed-loop run. t: [N+1] s; x: [N+1, 8] true states; x_meas: [N+1, 8] measured;
-    u: [N, 2] applied inputs; x_opt: [N+1, 8], u_opt: [N, 2] the trajectory tracked;
-    status: "ok" or "diverged"; controller_stats: what the controller recorded (MPC: solve
-    times, iterations, failures); wall_time_s: the loop's wall time."""
+    u: [N, 2] inputs the plant applied (after its rotor limits); u_cmd: [N, 2] inputs the
+    controller asked for; x_opt: [N+1, 8], u_opt: [N, 2] the trajectory tracked;
+    rotor_max: the plant's rotor thrust limit [N] (None: unlimited); status: "ok" (ran to
+    the end) or "diverged" (stopped, see message); controller_stats: what the controller
+    recorded (MPC: solve times, iterations, failures); wall_time_s: the loop's wall time."""
 
     t: np.ndarray
     x: np.ndarray
@@ -203,6 +352,9 @@ class ClosedLoop:
     message: str
     controller_stats: dict
     wall_time_s: float
+    u_cmd: np.ndarray | None = None
+    rotor_max: float | None = None
+    weight: float | None = None
 
     @property
     def error(self) -> np.ndarray:
@@ -220,24 +372,29 @@ def run_closed_loop(
     steps: int | None = None,
     noise_std: float | tuple[float, ...] = 0.0,
     seed: int = 0,
-    max_error: float = 100.0,
+    divergence: Mapping[str, float] | None = None,
     progress=None,
 ) -> ClosedLoop:
     """Run ``controller`` on ``plant`` from x0 for ``steps`` control periods (default:
     the whole optimal trajectory, len(u_opt)). The run stops as "diverged" when the state
-    is not finite or any |x - x*| exceeds ``max_error`` (m, rad, m/s, rad/s). ``progress(k,
-    steps)`` is called every 100 steps (for a progress bar)."""
+    is not finite or its error leaves ``divergence`` (default ``DIVERGENCE``: position
+    error [m], |theta - theta*| [rad], any |x - x*|). ``progress(k, steps)`` is called
+    every 100 steps (for a progress bar)."""
     x_opt = np.asarray(x_opt, dtype=float)
     u_opt = np.asarray(u_opt, dtype=float)
     steps = len(u_opt) if steps is None else int(steps)
     if steps < 1:
         raise InputError(f"steps must be >= 1, got {steps}")
+    bounds = {**DIVERGENCE, **(divergence or {})}
+    pos2, th_max, any_max = bounds["position"] ** 2, bounds["theta"], bounds["any"]
     rng = np.random.default_rng(seed)
     std = np.broadcast_to(np.asarray(noise_std, dtype=float), (NX,))
     noisy = bool(np.any(std > 0))
     X = np.full((steps + 1, NX), np.nan)
     Xm = np.full((steps + 1, NX), np.nan)
     U = np.full((steps, 2), np.nan)
+    Uc = np.full((steps, 2), np.nan)
+    last = len(x_opt) - 1
     plant.reset(x0)
     controller.reset()
     status, message, done = "ok", f"{steps} steps", steps
@@ -245,22 +402,28 @@ def run_closed_loop(
     for k in range(steps):
         x = plant.state()
         X[k] = x
-        Xm[k] = x + std * rng.standard_normal(NX) if noisy else x
-        if not np.all(np.isfinite(x)):
-            status, message, done = "diverged", f"the plant state is not finite at step {k}", k
-            break
-        if np.max(np.abs(x - x_opt[min(k, len(x_opt) - 1)])) > max_error:
+        e = x - x_opt[k if k < last else last]
+        if not (e[0] * e[0] + e[1] * e[1] <= pos2 and abs(e[3]) <= th_max):  # NaN fails too
             status, done = "diverged", k
             message = (
-                f"the tracking error exceeds {max_error:g} at step {k} (t = {k * plant.dt:g} s)"
+                f"the plant state is not finite at step {k}"
+                if not np.all(np.isfinite(x))
+                else f"the error leaves the divergence bounds (position {bounds['position']:g} "
+                f"m, theta {th_max:g} rad) at t = {k * plant.dt:g} s"
             )
             break
-        u = controller(k, Xm[k])
+        if np.max(np.abs(e)) > any_max:
+            status, done = "diverged", k
+            message = f"a state error exceeds {any_max:g} at t = {k * plant.dt:g} s"
+            break
+        xm = x + std * rng.standard_normal(NX) if noisy else x
+        Xm[k] = xm
+        u = controller(k, xm)
         if not np.all(np.isfinite(u)):
             status, message, done = "diverged", f"the controller gave {u} at step {k}", k
             break
-        U[k] = u
-        plant.step(u)
+        Uc[k] = u
+        U[k] = plant.step(u)
         if progress is not None and k % 100 == 0:
             progress(k, steps)
     else:
@@ -288,6 +451,9 @@ def run_closed_loop(
         message=message,
         controller_stats=dict(getattr(controller, "stats", {})),
         wall_time_s=wall,
+        u_cmd=Uc[: n - 1],
+        rotor_max=getattr(plant, "rotor_max", None),
+        weight=getattr(plant, "weight", None),
     )
 
 

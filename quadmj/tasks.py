@@ -205,6 +205,8 @@ def load_overrides(path: str | os.PathLike) -> dict[str, Any]:
 def _convert(value: Any, like: Any, key: str) -> Any:
     """Convert ``value`` (often a string) to the type of the current value ``like``."""
     try:
+        if like is None:  # an optional number (e.g. params.F_max): "none" keeps the default
+            return None if str(value).strip().lower() in ("none", "") else float(value)
         if isinstance(like, bool):
             if isinstance(value, str):
                 if value.lower() not in ("true", "false", "1", "0", "yes", "no"):

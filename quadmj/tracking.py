@@ -204,20 +204,40 @@ def design_tracking(
 
 
 class LQRController:
-    """Time-varying LQR about the optimal trajectory: u_t = u*_t + K_t e_t.
+    """Time-varying LQR about the optimal trajectory: u_t = sat(u*_t + K_t e_t).
+
+    ``rotor_max`` [N]: the rotors' thrust limit; the law's output is saturated in rotor
+    space (each rotor clipped to [0, rotor_max], ``quadmj.rotors.saturate``: what the
+    plant applies). None: no saturation (the report's unlimited rotors).
+
+    Anti-windup (``anti_windup=True``) by conditional integration: while a rotor is
+    saturated, the integral of the position error is frozen. A saturated rotor means the
+    error is a transient the input cannot follow anyway; integrating it would only store
+    an error the integrator must unwind once the rotor leaves its limit (the overshoot of
+    wind-up). Freezing is the simplest scheme that needs no extra gain to tune, keeps the
+    integrator exactly as designed whenever the rotors are free, and cannot destabilize a
+    loop that is stable without saturation.
 
     Call ``reset()`` before a run, then ``u = ctrl(t, x_measured)`` at each step t.
     """
 
-    def __init__(self, design: TrackingDesign) -> None:
+    def __init__(
+        self,
+        design: TrackingDesign,
+        *,
+        rotor_max: float | None = None,
+        anti_windup: bool = True,
+    ) -> None:
         self.design = design
+        self.rotor_max = rotor_max
+        self.anti_windup = anti_windup
         self.name = "lqr" + ("" if design.integral else "-plain")
         self.reset()
 
     def reset(self) -> None:
         self.z = np.zeros(2)
         self._e = np.zeros(self.design.ne)
-        self.stats: dict = {}
+        self.stats: dict = {"saturated_steps": 0, "max_limit_excess": 0.0}
 
     def __call__(self, t: int, x: np.ndarray) -> np.ndarray:
         d = self.design
@@ -227,6 +247,18 @@ class LQRController:
         if d.integral:
             e[NX:] = self.z
         u = d.u_ref[k] + d.K[k] @ e
-        if d.integral:
+        saturated = False
+        if self.rotor_max is not None:
+            fl, fr = 0.5 * (u[0] - u[1]), 0.5 * (u[0] + u[1])
+            hi = self.rotor_max
+            if fl < 0.0 or fl > hi or fr < 0.0 or fr > hi:
+                saturated = True
+                excess = max(-fl, -fr, fl - hi, fr - hi)
+                if excess > self.stats["max_limit_excess"]:
+                    self.stats["max_limit_excess"] = excess
+                fl, fr = min(max(fl, 0.0), hi), min(max(fr, 0.0), hi)
+                u = np.array([fl + fr, fr - fl])
+                self.stats["saturated_steps"] += 1
+        if d.integral and not (saturated and self.anti_windup):
             self.z = self.z + d.dt * e[:2]  # z[t+1] = z[t] + dt (p - p*_t)
         return u

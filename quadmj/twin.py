@@ -186,6 +186,10 @@ class TwinMap:
         self.x0 = np.concatenate([self.r0, np.zeros(4)])
         split = np.array([[0.5, -0.5], [0.5, 0.5]])  # (Fs, Fd) -> (Fl, Fr)
         self.Tu = split / self.gain[:, None]
+        limited = model.actuator_ctrllimited[self.ctrl_ids].astype(bool)
+        ranges = model.actuator_ctrlrange[self.ctrl_ids] * self.gain[:, None]
+        #: per-rotor thrust range [2, 2] N ((lo, hi) of Fl, Fr; +-inf where unlimited)
+        self.thrust_range = np.where(limited[:, None], np.sort(ranges, axis=1), [-np.inf, np.inf])
 
     @staticmethod
     def _is_descendant(model: mujoco.MjModel, body: int, ancestor: int) -> bool:
@@ -222,6 +226,23 @@ class TwinMap:
     def set_input(self, data: mujoco.MjData, u) -> None:
         """Write u = [Fs, Fd] into ``data.ctrl``."""
         data.ctrl[self.ctrl_ids] = self.Tu @ np.asarray(u, dtype=float)
+
+    @property
+    def rotor_max(self) -> float | None:
+        """The upper thrust limit of the rotors [N] (None when unlimited)."""
+        hi = float(np.min(self.thrust_range[:, 1]))
+        return hi if np.isfinite(hi) else None
+
+    def applied_input(self, u) -> np.ndarray:
+        """The input [Fs, Fd] MuJoCo applies for a requested u: each rotor's thrust clamped
+        to its ``thrust_range`` (MuJoCo clamps ctrl to ctrlrange)."""
+        u = np.asarray(u, dtype=float)
+        fl, fr = np.clip(
+            [0.5 * (u[0] - u[1]), 0.5 * (u[0] + u[1])],
+            self.thrust_range[:, 0],
+            self.thrust_range[:, 1],
+        )
+        return np.array([fl + fr, fr - fl])
 
     def input(self, data: mujoco.MjData) -> np.ndarray:
         """The report's input [Fs, Fd] from ``data.ctrl``."""

@@ -12,6 +12,13 @@ through ``mujoco.MjSpec`` (no XML string editing):
                          a gusty component added to ``wind`` over time; the MuJoCo plant
                          writes ``Mismatch.wind_at(t)`` into ``model.opt.wind`` each step
   actuator_lag [s]       first-order rotor lag: thrust follows ctrl with this time constant
+  rotor_max              scale factor of each rotor's thrust limit (the actuators'
+                         ``ctrlrange``, which MuJoCo clamps)
+
+``make_variant(mismatch, params=...)`` first sets the shipped twin to ``params`` (masses,
+inertia, link, arm, rotor limit F_max), then applies the mismatch on top: the plant is the
+design model's system, changed by the mismatch. ``rotor_limits=False`` gives the report's
+unlimited rotors (any thrust, even negative).
 
 Wind needs air: a non-zero ``wind`` or ``gust`` with ``air_density = 0`` is refused.
 """
@@ -32,7 +39,7 @@ from quadmj.twin import DEFAULT_ACTUATORS, DEFAULT_JOINTS, load_spec
 __all__ = ["AIR_DENSITY", "Mismatch", "make_variant"]
 
 AIR_DENSITY = 1.204  # kg/m^3, dry air at 20 C
-_SCALES = ("load_mass", "link_length", "drone_mass", "drone_inertia", "rotor_arm")
+_SCALES = ("load_mass", "link_length", "drone_mass", "drone_inertia", "rotor_arm", "rotor_max")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +56,7 @@ class Mismatch:
     gust: float = 0.0
     gust_period: float = 3.0
     actuator_lag: float = 0.0
+    rotor_max: float = 1.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -131,29 +139,47 @@ class Mismatch:
         return ", ".join(parts) or "nominal"
 
 
-def _scale_x(vec, factor: float) -> None:
-    vec[0] *= factor
+def _file_quantities(drone, load, sites) -> dict[str, float]:
+    """The MJCF's own M, m, J, L, l (spec values of the drone and load bodies)."""
+    return {
+        "M": float(drone.mass),
+        "m": float(load.mass),
+        "J": float(np.asarray(drone.inertia)[1]),
+        "L": float(np.linalg.norm(load.ipos)),
+        "l": float(np.mean([abs(np.asarray(site.pos)[0]) for site in sites])),
+    }
 
 
 def make_variant(
     mismatch: Mismatch | None = None,
     *,
     path: str | os.PathLike | None = None,
+    params=None,
+    rotor_limits: bool = True,
     joints: dict[str, str] | None = None,
     actuators: tuple[str, str] = DEFAULT_ACTUATORS,
 ) -> mujoco.MjModel:
     """Compile the twin (``path``, default the shipped one) with ``mismatch`` applied.
 
+    ``params`` (a ``quadmj.Params``): set the model's masses, inertia, link length, rotor
+    arm and rotor limit to these values first (the mismatch then scales them). Without it
+    the file's own values are scaled. ``rotor_limits``: each rotor's thrust is limited to
+    [0, F_max] by the actuators' ``ctrlrange`` (F_max from ``params``, else the file's
+    range, else Table 1's (M + m) g), times ``mismatch.rotor_max``; False removes the limits.
+
     The drone body is the body of the theta joint and the load body that of the alpha
     joint; the rotors are the actuators' sites. Returns a new ``mujoco.MjModel``.
     """
+    from quadmj.params import Params
+
     mismatch = mismatch or Mismatch()
     joints = dict(DEFAULT_JOINTS if joints is None else joints)
     spec = load_spec(path)
     try:
         drone = spec.joint(joints["theta"]).parent
         load = spec.joint(joints["alpha"]).parent
-        sites = [spec.site(spec.actuator(a).target) for a in actuators]
+        acts = [spec.actuator(a) for a in actuators]
+        sites = [spec.site(a.target) for a in acts]
     except (AttributeError, KeyError, ValueError, TypeError) as exc:
         raise InputError(
             f"the model lacks the joints {joints} or actuators {actuators} a variant edits: {exc}"
@@ -163,11 +189,22 @@ def make_variant(
             f"the model lacks the joints {sorted(joints.values())} or the actuators "
             f"{list(actuators)} (with sites) that a variant edits"
         )
-    load.mass *= mismatch.load_mass
-    drone.mass *= mismatch.drone_mass
-    drone.inertia = np.asarray(drone.inertia) * mismatch.drone_inertia
-    if mismatch.link_length != 1.0:
-        k = mismatch.link_length
+    scale = {name: getattr(mismatch, name) for name in _SCALES}
+    if params is not None:
+        have = _file_quantities(drone, load, sites)
+        for name, key in (
+            ("drone_mass", "M"),
+            ("load_mass", "m"),
+            ("drone_inertia", "J"),
+            ("link_length", "L"),
+            ("rotor_arm", "l"),
+        ):
+            scale[name] *= getattr(params, key) / have[key]
+    load.mass *= scale["load_mass"]
+    drone.mass *= scale["drone_mass"]
+    drone.inertia = np.asarray(drone.inertia) * scale["drone_inertia"]
+    if scale["link_length"] != 1.0:
+        k = scale["link_length"]
         load.ipos = np.asarray(load.ipos) * k
         for geom in load.geoms:
             geom.pos = np.asarray(geom.pos) * k
@@ -176,8 +213,8 @@ def make_variant(
             site.pos = np.asarray(site.pos) * k
         for camera in drone.cameras:  # close-ups of drone and load keep the load in view
             camera.fovy = float(min(camera.fovy * max(k, 1.0), 120.0))
-    if mismatch.rotor_arm != 1.0:
-        k = mismatch.rotor_arm
+    if scale["rotor_arm"] != 1.0:
+        k = scale["rotor_arm"]
         for site in sites:
             site.pos = np.asarray(site.pos) * [k, 1.0, 1.0]
         for geom in drone.geoms:  # rotor and motor visuals follow their sites
@@ -187,6 +224,22 @@ def make_variant(
             fromto = np.asarray(geom.fromto, dtype=float)
             if np.any(fromto != 0):
                 geom.fromto = fromto * [k, 1, 1, k, 1, 1]
+    for act in acts:
+        gain = float(np.asarray(act.gear)[2])
+        if not rotor_limits:
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+            continue
+        if params is not None:
+            f_max = params.rotor_max
+        elif act.ctrllimited == mujoco.mjtLimited.mjLIMITED_TRUE or (
+            act.ctrllimited == mujoco.mjtLimited.mjLIMITED_AUTO
+            and np.asarray(act.ctrlrange)[1] > np.asarray(act.ctrlrange)[0]
+        ):
+            f_max = float(np.asarray(act.ctrlrange)[1]) * gain
+        else:
+            f_max = Params().rotor_max
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.ctrlrange = np.array([0.0, f_max * scale["rotor_max"] / gain])
     if mismatch.air_density > 0:
         spec.option.density = mismatch.air_density
         spec.option.wind = mismatch.wind_at(0.0)
@@ -194,8 +247,7 @@ def make_variant(
             for geom in body.geoms:
                 geom.fluid_ellipsoid = 1.0
     if mismatch.actuator_lag > 0:
-        for name in actuators:
-            act = spec.actuator(name)
+        for act in acts:
             act.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
             act.dynprm = np.r_[mismatch.actuator_lag, np.zeros(len(act.dynprm) - 1)]
     try:

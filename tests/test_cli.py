@@ -104,8 +104,18 @@ def test_installed_package_finds_its_model(tmp_path):
     assert proc.stdout.strip().endswith("quadrotor_load.xml")
 
 
+def exit_code_of(summary: dict) -> int:
+    """track exits 0 exactly when the run's verdict is 'tracked'."""
+    assert summary["verdict"] in ("tracked", "offset", "diverged")
+    return 0 if summary["verdict"] == "tracked" else 1
+
+
 TRACK_NPZ = {"t", "x", "u", "x_opt", "u_opt"}
-TRACK_SUMMARY = {"controller", "plant", "status", "final_error", "max_error", "rms_error"}
+TRACK_SUMMARY = {
+    "controller", "plant", "status", "final_error", "max_error", "rms_error", "verdict",
+    "reasons", "rotor_max_thrust", "saturation_share", "max_box_excess", "swing_max",
+    "swing_residual", "qp_failures", "deadline_misses", "plant_params", "model_check",
+}  # fmt: skip
 
 
 @pytest.mark.parametrize("controller", ["lqr", "mpc"])
@@ -125,7 +135,8 @@ def test_track_writes_documented_files(tmp_path, controller, capsys):
         "--ic",
         "theta=0.1",
     ]
-    assert main(argv) == 0
+    code = main(argv)
+    assert code == exit_code_of(json.loads((out / "summary.json").read_text()))
     table = capsys.readouterr().out
     assert "final position error" in table and str(out / "summary.json") in table
     with np.load(out / "closed_loop.npz") as z:
@@ -161,8 +172,9 @@ def test_track_json_on_the_model_plant_with_a_mismatch(tmp_path, capsys):
         "--perturb",
         "theta=0.1",
     ]
-    assert main(argv) == 0
+    code = main(argv)
     summary = json.loads(capsys.readouterr().out)
+    assert code == exit_code_of(summary)
     assert summary["plant"] == "model" and summary["perturbation"] == {"theta": 0.1}
     assert summary["mismatch"]["load_mass"] == 1.3
 
@@ -255,13 +267,14 @@ def test_main_job_runs_in_process_with_a_video(tmp_path, monkeypatch, capsys):
         "--fps",
         "10",
     ]
-    assert main(argv) == 0
+    code = main(argv)
     out = capsys.readouterr().out
     video = tmp_path / "videos" / "task2_lqr_mujoco.mp4"
     assert "videos/task2_lqr_mujoco.mp4" in out
     info = render.probe_video(video)
     assert (info["width"], info["height"], info["frames"]) == (160, 120, 30)
     summary = json.loads((tmp_path / "runs/track-task2-lqr-mujoco/summary.json").read_text())
+    assert code == exit_code_of(summary)
     assert summary["files"]["video"] == "videos/task2_lqr_mujoco.mp4"
     # the render command films the saved run again, and two runs side by side
     npz = tmp_path / "runs/track-task2-lqr-mujoco/closed_loop.npz"
@@ -313,7 +326,8 @@ def test_track_without_opengl_carries_on(tmp_path, monkeypatch, capsys):
         "--video",
         str(tmp_path / "v.mp4"),
     ]
-    assert main(argv) == 0
+    code = main(argv)
+    assert code == exit_code_of(json.loads((tmp_path / "summary.json").read_text()))
     captured = capsys.readouterr()
     assert "no OpenGL (test); no video written" in captured.err
     assert (tmp_path / "closed_loop.npz").exists() and not (tmp_path / "v.mp4").exists()

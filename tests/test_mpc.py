@@ -57,7 +57,8 @@ def test_input_bounds_are_exact_and_state_bounds_soft(design):
     d, res = design
     mpc = MPCController(d, MPCSettings())
     x0 = Scenario().initial_state(res.x[0])
-    cl = run_closed_loop(ModelPlant(dt=0.01), mpc, x0=x0, x_opt=res.x, u_opt=res.u)
+    plant = ModelPlant(dt=0.01, rotor_limits=False)  # the report's bounds, unlimited rotors
+    cl = run_closed_loop(plant, mpc, x0=x0, x_opt=res.x, u_opt=res.u)
     assert cl.status == "ok" and np.all(np.isfinite(cl.u))
     assert np.all(np.abs(cl.u[:, 0]) <= 10.0) and np.all(np.abs(cl.u[:, 1]) <= 0.5)
     assert np.max(np.abs(cl.u[:, 1])) == pytest.approx(0.5)  # the Fd bound is active

@@ -149,7 +149,7 @@ def test_a_run_far_from_the_trajectory_is_declared_diverged():
         x0=x,
         x_opt=np.tile(x, (301, 1)),
         u_opt=np.tile(u, (300, 1)),
-        max_error=1.0,
+        divergence={"any": 1.0},
     )
     assert cl.status == "diverged" and "exceeds 1" in cl.message
     # stopped when the fall speed g t passed 1 m/s

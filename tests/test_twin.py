@@ -11,11 +11,18 @@ from quadmj import model
 from quadmj.equilibria import hover
 from quadmj.errors import InputError
 from quadmj.twin import TwinMap, default_model_path, load_model
+from quadmj.variants import make_variant
+
+
+def unclamped(m: mujoco.MjModel) -> mujoco.MjModel:
+    """The physics without the rotor limits: random inputs may lie outside ctrlrange."""
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CLAMPCTRL
+    return m
 
 
 @pytest.fixture(scope="module")
 def twin():
-    m = load_model()
+    m = unclamped(load_model())
     return m, mujoco.MjData(m), TwinMap(m)
 
 
@@ -85,7 +92,7 @@ def test_transition_fd_agrees_with_analytic_jacobians_to_second_order(twin, rng)
     rows (q+ = q + dt v+ = q + dt v + dt^2 a), so the difference is O(dt^2) and equals
     dt^2 * [da/dx, da/du] in those rows: checked to the finite-difference accuracy."""
     m0, _, tm = twin
-    m = load_model()
+    m = make_variant(rotor_limits=False)  # transitionFD respects ctrlrange whatever the flag
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     d = mujoco.MjData(m)
     rows = np.r_[tm.dof_adr, m.nv + tm.dof_adr]
