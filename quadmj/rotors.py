@@ -5,17 +5,32 @@
 A rotor pushes, it cannot pull: each thrust lies in [0, F_max] (``Params.rotor_max``).
 In (Fs, Fd) these four bounds are a diamond: 0 <= Fs -+ Fd <= 2 F_max.
 
-``saturate`` projects a requested input onto that diamond in rotor space: each rotor is
-clipped to its range, which keeps the rotor that is not saturated exactly as asked. It is
-the clamp MuJoCo applies itself to a ``ctrllimited`` actuator, so a controller that
-saturates this way knows the input the plant will really get.
+Two ways onto that diamond, both in rotor space (a feasible pair of rotor thrusts):
+
+``clip_rotors``  each rotor clipped to its range: the clamp MuJoCo applies itself to a
+                 ``ctrllimited`` actuator (what the plant does with any request).
+``saturate``     torque first: Fd is kept (up to +-F_max), then Fs is clipped to the range
+                 that Fd leaves, |Fd| <= Fs <= 2 F_max - |Fd|. Clipping each rotor alone
+                 would drop the torque exactly when a large collective thrust is asked
+                 (both rotors at F_max leave Fd = 0): the pitch loop loses its authority
+                 when it needs it most, and a quadrotor tips over. Keeping the torque first
+                 is what flight controllers' mixers do; the output is feasible, so the
+                 plant applies it as it is.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ROTOR_MATRIX", "from_rotors", "is_saturated", "limit_margin", "saturate", "to_rotors"]
+__all__ = [
+    "ROTOR_MATRIX",
+    "clip_rotors",
+    "from_rotors",
+    "is_saturated",
+    "limit_margin",
+    "saturate",
+    "to_rotors",
+]
 
 #: f = T u: (Fs, Fd) -> (Fl, Fr).
 ROTOR_MATRIX = np.array([[0.5, -0.5], [0.5, 0.5]])
@@ -33,18 +48,30 @@ def from_rotors(f) -> np.ndarray:
     return np.stack([f[..., 0] + f[..., 1], f[..., 1] - f[..., 0]], axis=-1)
 
 
-def saturate(u, rotor_max: float | None) -> np.ndarray:
-    """u [..., 2] with each rotor's thrust clipped to [0, rotor_max] (None: no limit)."""
+def clip_rotors(u, rotor_max: float | None) -> np.ndarray:
+    """u [..., 2] with each rotor's thrust clipped to [0, rotor_max] (None: no limit); an
+    input within the limits is returned exactly as given."""
     u = np.array(u, dtype=float)
     if rotor_max is None:
         return u
     f = to_rotors(u)
     outside = (f < 0.0) | (f > rotor_max)
-    if not np.any(outside):  # inside: u exactly as given (no round trip through f)
+    if not np.any(outside):
         return u
-    return np.where(
-        np.any(outside, axis=-1, keepdims=True), from_rotors(np.clip(f, 0, rotor_max)), u
-    )
+    clipped = from_rotors(np.clip(f, 0.0, rotor_max))
+    return np.where(np.any(outside, axis=-1, keepdims=True), clipped, u)
+
+
+def saturate(u, rotor_max: float | None) -> np.ndarray:
+    """u [..., 2] projected onto the rotor limits torque first (see the module docstring):
+    Fd clipped to [-rotor_max, rotor_max], then Fs to [|Fd|, 2 rotor_max - |Fd|]. An input
+    within the limits is returned exactly as given; None: no limit."""
+    u = np.array(u, dtype=float)
+    if rotor_max is None:
+        return u
+    fd = np.clip(u[..., 1], -rotor_max, rotor_max)
+    fs = np.clip(u[..., 0], np.abs(fd), 2.0 * rotor_max - np.abs(fd))
+    return np.stack([fs, fd], axis=-1)
 
 
 def is_saturated(u, rotor_max: float | None, *, tol: float = 1e-9) -> np.ndarray:

@@ -34,7 +34,7 @@ from quadmj.errors import InputError
 from quadmj.io import parse_pairs
 from quadmj.model import NX, STATE_NAMES, check_dt, rollout_into
 from quadmj.params import Params
-from quadmj.rotors import saturate
+from quadmj.rotors import clip_rotors
 from quadmj.twin import TwinMap
 from quadmj.variants import Mismatch, make_variant
 
@@ -72,7 +72,7 @@ class ModelPlant:
         self.x = np.array(x0, dtype=float)
 
     def step(self, u) -> np.ndarray:
-        u = saturate(u, self.rotor_max)
+        u = clip_rotors(u, self.rotor_max)
         rollout_into(self.x, u[None], self._p, self.dt, self._buf)
         self.x = self._buf[1].copy()
         return u

@@ -32,6 +32,7 @@ from quadmj.model import check_dt
 from quadmj.newton import NewtonOptions, quasi_static_guess
 from quadmj.params import Params
 from quadmj.reference import REFERENCE_KINDS, VELOCITY_MODES, Reference, build_reference
+from quadmj.tracking import TrackingConfig
 
 __all__ = ["TASKS", "Problem", "Task", "get_task", "load_overrides", "task_names"]
 
@@ -56,7 +57,8 @@ class Task:
     reference: step | smooth | doubles. duration [s] and dt [s]: TT = round(duration/dt).
     start, end: (xp, yp) of the two hovering equilibria [m]. Q [8], R [2], QT [8]: the
     diagonal weights. velocity: report | consistent (``quadmj.reference``). guess: hover |
-    quasistatic. newton: ``NewtonOptions``. params: ``Params`` of the model.
+    quasistatic. newton: ``NewtonOptions``. params: ``Params`` of the model. tracking:
+    ``quadmj.tracking.TrackingConfig``, the tracking controllers' own weights.
     """
 
     name: str
@@ -72,6 +74,7 @@ class Task:
     guess: str = "hover"
     newton: NewtonOptions = dataclasses.field(default_factory=NewtonOptions)
     params: Params = dataclasses.field(default_factory=Params)
+    tracking: TrackingConfig = dataclasses.field(default_factory=TrackingConfig)
 
     def __post_init__(self) -> None:
         if self.reference not in REFERENCE_KINDS:

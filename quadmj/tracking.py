@@ -42,9 +42,61 @@ from quadmj.errors import InputError
 from quadmj.model import NU, NX, as_float_array, check_dt
 from quadmj.params import Params
 
-__all__ = ["LQRController", "TrackingDesign", "TrackingWeights", "design_tracking"]
+__all__ = [
+    "LQRController",
+    "TrackingConfig",
+    "TrackingDesign",
+    "TrackingWeights",
+    "design_tracking",
+]
 
 _POSITION = (0, 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingConfig:
+    """The tracking design's own settings (a task's ``tracking`` table, ``--set
+    tracking.R=1,20``): diagonal weights Q [8], R [2], QT [8] (empty: the task's Newton
+    weights, the report's choice for its LQR: ``--set tracking.Q= --set tracking.R=
+    --set tracking.Qi=300,300``), Qi [2] on the integral of the position error; for the
+    MPC its horizon [steps] and terminal_scale (the terminal weight is terminal_scale
+    times the LQR cost-to-go).
+
+    The defaults are chosen for robustness with rotor limits (README, "the envelope"):
+    against the report's weights they weight the position 50x and its integral 100x
+    (a disturbance such as a gust is rejected within the pendulum's period instead of
+    drifting), the drone's pitch rate 25x and its torque input 25x (a pitch loop that
+    saturates the rotors into a bang-bang limit cycle with the report's weights, and goes
+    unstable with a 20-30 ms rotor lag, is damped and slower). Measured on task 2 in
+    MuJoCo: every single plant change of the envelope tracked, gusts of 3 m/s 22 mm RMS
+    (report weights: 55 mm, and lag, large offsets diverge)."""
+
+    Q: tuple[float, ...] = (1000.0, 2000.0, 5.0, 5.0, 40.0, 40.0, 20.0, 100.0)
+    R: tuple[float, ...] = (1.0, 50.0)
+    QT: tuple[float, ...] = ()
+    Qi: tuple[float, ...] = (30000.0, 30000.0)
+    horizon: int = 20
+    terminal_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name, size in (("Q", NX), ("R", NU), ("QT", NX), ("Qi", 2)):
+            value = tuple(float(v) for v in np.ravel(getattr(self, name)))
+            if value and (len(value) != size or not all(np.isfinite(value)) or min(value) < 0):
+                raise InputError(
+                    f"tracking.{name} must be {size} finite numbers >= 0 (or empty for the "
+                    f"task's weights), got {getattr(self, name)!r}"
+                )
+            object.__setattr__(self, name, value)
+        if not self.Qi:
+            raise InputError("tracking.Qi must be 2 numbers >= 0")
+        if self.R and min(self.R) <= 0:
+            raise InputError(f"tracking.R must be > 0, got {self.R}")
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)):
+            raise InputError(f"tracking.horizon must be an integer, got {self.horizon!r}")
+        if self.horizon < 1:
+            raise InputError(f"tracking.horizon must be >= 1, got {self.horizon}")
+        if not (np.isfinite(self.terminal_scale) and self.terminal_scale > 0):
+            raise InputError(f"tracking.terminal_scale must be > 0, got {self.terminal_scale!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,11 +121,21 @@ class TrackingWeights:
             raise InputError(f"R must be > 0, got {self.R}")
 
     @classmethod
+    def report(cls, task) -> TrackingWeights:
+        """The report's choice: the task's Newton weights, Qi = 300 (today's integral)."""
+        return cls(Q=task.Q, R=task.R, QT=task.QT, Qi=(300.0, 300.0))
+
+    @classmethod
     def from_task(cls, task, *, Qi: tuple[float, float] | None = None) -> TrackingWeights:
-        """The Newton weights of ``task`` (the report's choice for its LQR), and Qi."""
-        if Qi is None:
-            return cls(Q=task.Q, R=task.R, QT=task.QT)
-        return cls(Q=task.Q, R=task.R, QT=task.QT, Qi=Qi)
+        """The weights of ``task.tracking``, falling back to the task's Newton weights (the
+        report's choice for its LQR); ``Qi`` overrides the integral weight."""
+        cfg = getattr(task, "tracking", None) or TrackingConfig()
+        return cls(
+            Q=cfg.Q or task.Q,
+            R=cfg.R or task.R,
+            QT=cfg.QT or task.QT,
+            Qi=cfg.Qi if Qi is None else Qi,
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -207,8 +269,9 @@ class LQRController:
     """Time-varying LQR about the optimal trajectory: u_t = sat(u*_t + K_t e_t).
 
     ``rotor_max`` [N]: the rotors' thrust limit; the law's output is saturated in rotor
-    space (each rotor clipped to [0, rotor_max], ``quadmj.rotors.saturate``: what the
-    plant applies). None: no saturation (the report's unlimited rotors).
+    space, torque first (``quadmj.rotors.saturate``: Fd kept up to +-rotor_max, Fs clipped
+    to what Fd leaves), so the plant applies it as it is. None: no saturation (the
+    report's unlimited rotors).
 
     Anti-windup (``anti_windup=True``) by conditional integration: while a rotor is
     saturated, the integral of the position error is frozen. A saturated rotor means the
@@ -256,8 +319,8 @@ class LQRController:
                 excess = max(-fl, -fr, fl - hi, fr - hi)
                 if excess > self.stats["max_limit_excess"]:
                     self.stats["max_limit_excess"] = excess
-                fl, fr = min(max(fl, 0.0), hi), min(max(fr, 0.0), hi)
-                u = np.array([fl + fr, fr - fl])
+                fd = min(max(u[1], -hi), hi)  # torque first (quadmj.rotors.saturate)
+                u = np.array([min(max(u[0], abs(fd)), 2.0 * hi - abs(fd)), fd])
                 self.stats["saturated_steps"] += 1
         if d.integral and not (saturated and self.anti_windup):
             self.z = self.z + d.dt * e[:2]  # z[t+1] = z[t] + dt (p - p*_t)

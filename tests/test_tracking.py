@@ -28,15 +28,17 @@ def short():
     return task, res
 
 
-def _design(task, res, **kw):
-    return design_tracking(res.x, res.u, weights=TrackingWeights.from_task(task), dt=task.dt, **kw)
+def _design(task, res, *, report=False, **kw):
+    """The default tracking design, or (report=True) the report's: the Newton weights."""
+    weights = TrackingWeights.report(task) if report else TrackingWeights.from_task(task)
+    return design_tracking(res.x, res.u, weights=weights, dt=task.dt, **kw)
 
 
 def test_report_lqr_gains_are_newtons_gains_at_the_optimum(short):
     """Same Riccati code, same weights, same linearization: the report's TV-LQR is the
     feedback of the last Newton direction."""
     task, res = short
-    d = _design(task, res, integral=False, terminal="QT")
+    d = _design(task, res, report=True, integral=False, terminal="QT")
     np.testing.assert_allclose(d.K, res.K, rtol=1e-10, atol=1e-12)
 
 
@@ -63,11 +65,13 @@ def test_unperturbed_loop_on_the_design_model_stays_on_the_optimum(short):
 
 def test_report_lqr_recovery_matches_the_report(task2):
     """Plain TV-LQR, the report's weights and terminal QT, alpha0 = 0.3, theta0 = 0.25:
-    the report shows a max state error of ~0.32 at 1 s, 0.032 at 3 s, 0.0023 at 5 s."""
+    the report shows a max state error of ~0.32 at 1 s, 0.032 at 3 s, 0.0023 at 5 s. The
+    report's plant: unlimited rotors (rotor_limits=False), its weights."""
     task, res = task2
-    d = _design(task, res, integral=False, terminal="QT")
+    d = _design(task, res, report=True, integral=False, terminal="QT")
     x0 = Scenario().initial_state(res.x[0])
-    cl = run_closed_loop(ModelPlant(dt=task.dt), LQRController(d), x0=x0, x_opt=res.x, u_opt=res.u)
+    plant = ModelPlant(dt=task.dt, rotor_limits=False)
+    cl = run_closed_loop(plant, LQRController(d), x0=x0, x_opt=res.x, u_opt=res.u)
     worst = np.max(np.abs(cl.error), axis=1)
     assert 0.2 < worst[100] < 0.4
     assert 0.015 < worst[300] < 0.05
@@ -105,16 +109,16 @@ def test_default_lqr_tracks_a_mismatched_plant(task2, mismatch):
 @pytest.mark.integration
 def test_plain_lqr_leaves_the_altitude_offset_under_a_heavier_load(task2):
     """Without integral action a 30 % heavier load sags by ~2.1 cm (the hover
-    linearization's prediction): the degradation is there, and integral action removes it."""
+    linearization's prediction, with the report's weights and unlimited rotors): the
+    degradation is there, and integral action removes it."""
     task, res = task2
     x0 = Scenario().initial_state(res.x[0])
-    plant = MujocoPlant(dt=task.dt, mismatch=Mismatch(load_mass=1.3))
-    plain = run_closed_loop(
-        plant, LQRController(_design(task, res, integral=False)), x0=x0, x_opt=res.x, u_opt=res.u
-    )
+    plant = MujocoPlant(dt=task.dt, mismatch=Mismatch(load_mass=1.3), rotor_limits=False)
+    plain_design = _design(task, res, report=True, integral=False)
+    plain = run_closed_loop(plant, LQRController(plain_design), x0=x0, x_opt=res.x, u_opt=res.u)
     assert -0.03 < plain.error[-1, 1] < -0.015
     integral = run_closed_loop(
-        plant, LQRController(_design(task, res)), x0=x0, x_opt=res.x, u_opt=res.u
+        plant, LQRController(_design(task, res, report=True)), x0=x0, x_opt=res.x, u_opt=res.u
     )
     assert abs(integral.error[-1, 1]) < 1e-3
 
