@@ -405,6 +405,7 @@ class TrackRun:
             "tol": v.tol,
             "tol_window": v.window,
             "window_error": v.window_error,
+            "window_rms": v.window_rms,
             "rotor_limits": st.rotor_limits,
             "rotor_max_thrust": v.rotor_max_thrust,
             "saturation_share": v.saturation_share,

@@ -54,6 +54,7 @@ class Verdict:
     tol: float
     window: float
     window_error: float
+    window_rms: float
     final_error: float
     max_error: float
     rotor_max_thrust: float | None
@@ -101,6 +102,7 @@ def judge(
     finite = bool(np.all(np.isfinite(pos)))
     in_window = t >= t[-1] - window - 1e-9
     window_error = float(np.max(pos[in_window])) if finite else float("inf")
+    window_rms = float(np.sqrt(np.mean(pos[in_window] ** 2))) if finite else float("inf")
     swing = e[:, 2]
     reasons: list[str] = []
 
@@ -129,8 +131,8 @@ def judge(
     else:
         verdict = "offset"
         reasons.append(
-            f"offset: position error up to {_mm(window_error)} over the last {window:g} s, "
-            f"above the tolerance {_mm(tol)}"
+            f"offset: position error up to {_mm(window_error)} (RMS {_mm(window_rms)}) over "
+            f"the last {window:g} s, above the tolerance {_mm(tol)}"
         )
     if not dt or t[-1] < window - 1e-9:
         reasons.append(f"the run is shorter than the {window:g} s window")
@@ -183,6 +185,7 @@ def judge(
         tol=tol,
         window=window,
         window_error=window_error,
+        window_rms=window_rms,
         final_error=float(pos[-1]),
         max_error=float(np.nanmax(pos)) if pos.size else 0.0,
         rotor_max_thrust=rotor_max,

@@ -123,3 +123,36 @@ def test_disturbance_force_profiles_and_parsing():
                 "step:load:fx=abc", "periodic:load:period=0"):  # fmt: skip
         with pytest.raises(InputError):
             Disturbance.parse(bad)
+
+
+@pytest.mark.integration
+def test_a_push_on_the_load_is_rejected_and_the_verdict_comes_back():
+    """0.05 N s on the load at t = 10 s (task 2, MuJoCo, LQR): the error jumps, then the
+    run ends tracked; without the push the error at 10.5 s is far smaller."""
+    from quadmj.runs import TrackSettings, prepare, simulate
+    from quadmj.sim import Scenario
+    from quadmj.tasks import get_task
+
+    prepared = prepare(get_task("2"), TrackSettings(ics=()))
+    push = Scenario(disturbances=("impulse:load:fx=0.05,t=10",))
+    pushed, calm = simulate(prepared, push), simulate(prepared, Scenario())
+    k = int(10.5 / 0.01)
+    e_push = np.hypot(*pushed.closed_loop.error[k, :2].T)
+    e_calm = np.hypot(*calm.closed_loop.error[k, :2].T)
+    assert e_push > 5e-3 and e_push > 20 * e_calm
+    assert pushed.verdict.tracked and calm.verdict.tracked
+
+
+def test_an_impossible_plant_is_not_tracked_and_exits_1(tmp_path, capsys):
+    """A load three times heavier: the weight exceeds both rotors' thrust; the verdict
+    says so and the CLI exits 1."""
+    from quadmj.cli import main
+
+    argv = ["track", "--task", "2", "--sim-duration", "6", "--no-video", "--no-ics",
+            "--mismatch", "load_mass=3", "--out", str(tmp_path), "--json"]  # fmt: skip
+    assert main(argv) == 1
+    import json
+
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["verdict"] != "tracked" and summary["feasible"] is False
+    assert any("infeasible plant" in r for r in summary["reasons"])
