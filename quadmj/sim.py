@@ -24,10 +24,12 @@ to the end); whether it *tracked* is ``quadmj.verdict``'s to say.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Mapping
 
 import mujoco
+import numba
 import numpy as np
 
 from quadmj.errors import InputError
@@ -251,10 +253,10 @@ class MujocoPlant:
                 body = self._bodies[dist.body]
                 xfrc[body, 0] += fx
                 xfrc[body, 2] += fy
-        self.map.set_input(self.data, u)
+        applied = self.map.apply(self.data, u)
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
         self.t += self.dt
-        return self.map.applied_input(u)
+        return applied
 
     def state(self) -> np.ndarray:
         return self.map.state(self.data)
@@ -402,8 +404,8 @@ def run_closed_loop(
     for k in range(steps):
         x = plant.state()
         X[k] = x
-        e = x - x_opt[k if k < last else last]
-        if not (e[0] * e[0] + e[1] * e[1] <= pos2 and abs(e[3]) <= th_max):  # NaN fails too
+        code = _leaves_bounds(x, x_opt[k if k < last else last], pos2, th_max, any_max)
+        if code == 1:  # the position or pitch bound (NaN fails it too)
             status, done = "diverged", k
             message = (
                 f"the plant state is not finite at step {k}"
@@ -412,14 +414,14 @@ def run_closed_loop(
                 f"m, theta {th_max:g} rad) at t = {k * plant.dt:g} s"
             )
             break
-        if np.max(np.abs(e)) > any_max:
+        if code == 2:
             status, done = "diverged", k
             message = f"a state error exceeds {any_max:g} at t = {k * plant.dt:g} s"
             break
         xm = x + std * rng.standard_normal(NX) if noisy else x
         Xm[k] = xm
         u = controller(k, xm)
-        if not np.all(np.isfinite(u)):
+        if not (math.isfinite(u[0]) and math.isfinite(u[1])):
             status, message, done = "diverged", f"the controller gave {u} at step {k}", k
             break
         Uc[k] = u
@@ -455,6 +457,19 @@ def run_closed_loop(
         rotor_max=getattr(plant, "rotor_max", None),
         weight=getattr(plant, "weight", None),
     )
+
+
+@numba.njit(cache=True)
+def _leaves_bounds(x, x_ref, pos2, theta_max, any_max):  # pragma: no cover - compiled
+    """0 inside the divergence bounds; 1 beyond the position / pitch bound or not finite;
+    2 beyond the bound on every state error."""
+    ex, ey = x[0] - x_ref[0], x[1] - x_ref[1]
+    if not (ex * ex + ey * ey <= pos2 and abs(x[3] - x_ref[3]) <= theta_max):
+        return 1
+    for i in range(x.shape[0]):
+        if not abs(x[i] - x_ref[i]) <= any_max:
+            return 2
+    return 0
 
 
 def hold_last(a: np.ndarray, n: int) -> np.ndarray:

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 
 from quadmj import lqr
@@ -298,30 +299,60 @@ class LQRController:
         self.reset()
 
     def reset(self) -> None:
+        d = self.design
+        if getattr(self, "_table", None) is None:  # one row per step: [x*_t, u*_t, K_t]
+            n = d.steps
+            self._table = np.ascontiguousarray(
+                np.hstack([d.x_ref[:n], d.u_ref, d.K.reshape(n, -1)])
+            )
+            self._cfg = np.array(
+                [d.dt, float(d.integral), -1.0 if self.rotor_max is None else self.rotor_max,
+                 float(self.anti_windup)]
+            )  # fmt: skip
         self.z = np.zeros(2)
-        self._e = np.zeros(self.design.ne)
+        self._u = np.zeros(NU)
+        self._out = np.zeros(2)  # (saturated, excess) of the last step
         self.stats: dict = {"saturated_steps": 0, "max_limit_excess": 0.0}
 
     def __call__(self, t: int, x: np.ndarray) -> np.ndarray:
-        d = self.design
-        k = min(t, d.steps - 1)
-        e = self._e
-        np.subtract(x, d.x_ref[min(t, len(d.x_ref) - 1)], out=e[:NX])
-        if d.integral:
-            e[NX:] = self.z
-        u = d.u_ref[k] + d.K[k] @ e
-        saturated = False
-        if self.rotor_max is not None:
-            fl, fr = 0.5 * (u[0] - u[1]), 0.5 * (u[0] + u[1])
-            hi = self.rotor_max
-            if fl < 0.0 or fl > hi or fr < 0.0 or fr > hi:
-                saturated = True
-                excess = max(-fl, -fr, fl - hi, fr - hi)
-                if excess > self.stats["max_limit_excess"]:
-                    self.stats["max_limit_excess"] = excess
-                fd = min(max(u[1], -hi), hi)  # torque first (quadmj.rotors.saturate)
-                u = np.array([min(max(u[0], abs(fd)), 2.0 * hi - abs(fd)), fd])
-                self.stats["saturated_steps"] += 1
-        if d.integral and not (saturated and self.anti_windup):
-            self.z = self.z + d.dt * e[:2]  # z[t+1] = z[t] + dt (p - p*_t)
-        return u
+        k = t if t < len(self._table) else len(self._table) - 1
+        _lqr_step(np.asarray(x, dtype=float), self._table[k], self.z, self._cfg, self._u, self._out)
+        if self._out[0]:
+            self.stats["saturated_steps"] += 1
+            self.stats["max_limit_excess"] = max(self.stats["max_limit_excess"], self._out[1])
+        return self._u.copy()
+
+
+@numba.njit(cache=True)
+def _lqr_step(x, row, z, cfg, u, out):  # pragma: no cover - compiled
+    """One step of ``LQRController`` (compiled). row = [x*_t (8), u*_t (2), K_t (2 x n_e)
+    row-major]; cfg = [dt, integral, rotor_max (< 0: no limit), anti_windup]. Writes
+    u = sat(u* + K [x - x*; z]) into ``u`` and advances z in place (frozen while
+    saturated with anti-windup); out = (1 if saturated, the largest rotor excess asked
+    beyond [0, rotor_max])."""
+    nx = x.shape[0]
+    dt, integral, rotor_max, anti_windup = cfg[0], cfg[1] > 0.0, cfg[2], cfg[3] > 0.0
+    ne = nx + 2 if integral else nx
+    for i in range(2):
+        acc = row[nx + i]
+        base = nx + 2 + i * ne
+        for j in range(nx):
+            acc += row[base + j] * (x[j] - row[j])
+        if integral:
+            acc += row[base + nx] * z[0] + row[base + nx + 1] * z[1]
+        u[i] = acc
+    out[0] = 0.0
+    out[1] = 0.0
+    if rotor_max >= 0.0:
+        fl = 0.5 * (u[0] - u[1])
+        fr = 0.5 * (u[0] + u[1])
+        excess = max(max(-fl, -fr), max(fl - rotor_max, fr - rotor_max))
+        if excess > 0.0:
+            out[0] = 1.0
+            out[1] = excess
+            fd = min(max(u[1], -rotor_max), rotor_max)  # torque first (quadmj.rotors)
+            u[0] = min(max(u[0], abs(fd)), 2.0 * rotor_max - abs(fd))
+            u[1] = fd
+    if integral and not (out[0] > 0.0 and anti_windup):
+        z[0] += dt * (x[0] - row[0])  # z[t+1] = z[t] + dt (p - p*_t)
+        z[1] += dt * (x[1] - row[1])

@@ -23,6 +23,7 @@ import os
 import pathlib
 
 import mujoco
+import numba
 import numpy as np
 
 from quadmj.errors import InputError
@@ -190,6 +191,9 @@ class TwinMap:
         ranges = model.actuator_ctrlrange[self.ctrl_ids] * self.gain[:, None]
         #: per-rotor thrust range [2, 2] N ((lo, hi) of Fl, Fr; +-inf where unlimited)
         self.thrust_range = np.where(limited[:, None], np.sort(ranges, axis=1), [-np.inf, np.inf])
+        self._range = tuple(float(v) for v in self.thrust_range.ravel())  # scalars, hot path
+        self._ids = tuple(int(i) for i in self.ctrl_ids)
+        self._gain = tuple(float(g) for g in self.gain)
 
     @staticmethod
     def _is_descendant(model: mujoco.MjModel, body: int, ancestor: int) -> bool:
@@ -202,11 +206,7 @@ class TwinMap:
     # -- state -------------------------------------------------------------------------
     def state(self, data: mujoco.MjData) -> np.ndarray:
         """The report's state x [8] from ``data.qpos``, ``data.qvel``."""
-        x = np.empty(8)
-        np.dot(self.T, data.qpos[self.qpos_adr], out=x[:4])
-        np.dot(self.T, data.qvel[self.dof_adr], out=x[4:])
-        x[:4] += self.r0
-        return x
+        return _state(data.qpos, data.qvel, self.qpos_adr, self.dof_adr, self.T, self.r0)
 
     def set_state(self, data: mujoco.MjData, x) -> None:
         """Write the report's state x [8] into ``data.qpos``, ``data.qvel``."""
@@ -227,6 +227,19 @@ class TwinMap:
         """Write u = [Fs, Fd] into ``data.ctrl``."""
         data.ctrl[self.ctrl_ids] = self.Tu @ np.asarray(u, dtype=float)
 
+    def apply(self, data: mujoco.MjData, u) -> np.ndarray:
+        """``set_input`` and ``applied_input`` in one (the closed loop's hot path): writes
+        u into ``data.ctrl`` and returns the input MuJoCo will apply [Fs, Fd]."""
+        fs, fd = float(u[0]), float(u[1])
+        fl, fr = 0.5 * (fs - fd), 0.5 * (fs + fd)
+        ctrl = data.ctrl
+        ctrl[self._ids[0]] = fl / self._gain[0]
+        ctrl[self._ids[1]] = fr / self._gain[1]
+        lo_l, hi_l, lo_r, hi_r = self._range
+        fl = min(max(fl, lo_l), hi_l)
+        fr = min(max(fr, lo_r), hi_r)
+        return np.array([fl + fr, fr - fl])
+
     @property
     def rotor_max(self) -> float | None:
         """The upper thrust limit of the rotors [N] (None when unlimited)."""
@@ -236,15 +249,27 @@ class TwinMap:
     def applied_input(self, u) -> np.ndarray:
         """The input [Fs, Fd] MuJoCo applies for a requested u: each rotor's thrust clamped
         to its ``thrust_range`` (MuJoCo clamps ctrl to ctrlrange)."""
-        u = np.asarray(u, dtype=float)
-        fl, fr = np.clip(
-            [0.5 * (u[0] - u[1]), 0.5 * (u[0] + u[1])],
-            self.thrust_range[:, 0],
-            self.thrust_range[:, 1],
-        )
+        fs, fd = float(u[0]), float(u[1])
+        lo_l, hi_l, lo_r, hi_r = self._range
+        fl = min(max(0.5 * (fs - fd), lo_l), hi_l)
+        fr = min(max(0.5 * (fs + fd), lo_r), hi_r)
         return np.array([fl + fr, fr - fl])
 
     def input(self, data: mujoco.MjData) -> np.ndarray:
         """The report's input [Fs, Fd] from ``data.ctrl``."""
         fl, fr = data.ctrl[self.ctrl_ids] * self.gain
         return np.array([fl + fr, fr - fl])
+
+
+@numba.njit(cache=True)
+def _state(qpos, qvel, qpos_adr, dof_adr, T, r0):  # pragma: no cover - compiled
+    """x = [T q + r0; T v] over the named joints (one compiled call per control step)."""
+    x = np.empty(8)
+    for i in range(4):
+        pos, vel = r0[i], 0.0
+        for j in range(4):
+            pos += T[i, j] * qpos[qpos_adr[j]]
+            vel += T[i, j] * qvel[dof_adr[j]]
+        x[i] = pos
+        x[4 + i] = vel
+    return x

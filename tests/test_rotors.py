@@ -139,3 +139,14 @@ def test_anti_windup_cuts_the_overshoot_after_a_long_saturation():
     (sat_aw, over_aw), (sat_no, over_no) = out[True], out[False]
     assert sat_aw >= 0.7 and sat_no >= 0.9  # seconds at the limit
     assert over_aw < 0.07 and over_no > 0.4 and over_no > 6 * over_aw
+
+
+def test_apply_writes_ctrl_like_set_input_and_returns_the_clamp(rng):
+    m = load_model()
+    d1, d2 = mujoco.MjData(m), mujoco.MjData(m)
+    tm = TwinMap(m)
+    for u in rng.uniform([-1, -2], [3, 2], size=(20, 2)):
+        tm.set_input(d1, u)
+        applied = tm.apply(d2, u)
+        np.testing.assert_allclose(d2.ctrl, d1.ctrl, rtol=1e-15, atol=1e-15)
+        np.testing.assert_allclose(applied, tm.applied_input(u), atol=1e-15)
