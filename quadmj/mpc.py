@@ -7,12 +7,17 @@ linearization (A_t, B_t) along the padded optimal trajectory, the QP over the ho
        + rho sum_k 1' s_k + 1/2 rho2 |s_k|^2
   s.t. e_0 = e_measured                                  (the measured state: no bound)
        e_{k+1} = A_{t+k} e_k + B_{t+k} du_k,  k = 0..N-1  (the terminal state is tied too)
-       u_min <= u*_{t+k} + du_k <= u_max                 (hard)
+       0 <= T (u*_{t+k} + du_k) <= rotor_max             (hard, bounds="rotor")
+       or u_min <= u*_{t+k} + du_k <= u_max               (hard, bounds="report")
        x_min - s_k <= x*_{t+k} + dx_k <= x_max + s_k,  s_k >= 0,  k = 1..N  (soft)
 
-and u_t = u*_t + du_0. The state bounds are soft (exact L1 penalty rho plus a small
-quadratic rho2), so a perturbed start never makes the QP infeasible (the report's MPC
-imposed them on the measured state and crashed); they apply to predicted states only.
+and u_t = u*_t + du_0. T = [[1/2, -1/2], [1/2, 1/2]] maps u = [Fs, Fd] to the rotor
+thrusts f = [Fl, Fr] = [(Fs - Fd)/2, (Fs + Fd)/2]; each lies in [0, rotor_max] (default
+the design's ``Params.rotor_max``, (M + m) g).
+
+The state bounds are soft (exact L1 penalty rho plus a small quadratic rho2), so a
+perturbed start never makes the QP infeasible (the report's MPC imposed them on the
+measured state and crashed); they apply to predicted states only.
 
 Weights: ``weights="tracking"`` (default) uses the tracking LQR's Q, R and its cost-to-go
 P_{t+N} as terminal weight, so with no active constraint the MPC input is the LQR input.
@@ -26,8 +31,10 @@ step only updates numbers: ``update(Px=, Ax=, l=, u=)`` for the terminal weight,
 dynamics blocks, the measured state and the shifted bounds, then a warm start from the
 previous solution (as it is by default, or shifted by one stage). A QP that OSQP does
 not solve is recorded (step, status) and the step falls back to the shifted previous
-plan (or, at the first step, the LQR law clipped to the input bounds): NaN never reaches
-the plant.
+plan (or, at the first step, the LQR law saturated to the input bounds): NaN never
+reaches the plant. The applied input always satisfies the hard bounds: a solution
+marginally outside them (OSQP's tolerance) is projected back (in rotor space for
+bounds="rotor"; the largest excess is recorded as ``clipped``).
 """
 
 from __future__ import annotations
@@ -42,9 +49,20 @@ from quadmj.errors import InputError
 from quadmj.model import NU, NX
 from quadmj.tracking import TrackingDesign
 
-__all__ = ["MPCController", "MPCSettings", "OSQPSettings"]
+__all__ = ["ROTOR_MATRIX", "MPCController", "MPCSettings", "OSQPSettings", "rotor_limit"]
 
 INF = np.inf
+_DYN = 6  # first source id of the dynamics entries in the OSQP constraint matrix
+BOUNDS = ("rotor", "report")
+ROTOR_MATRIX = np.array([[0.5, -0.5], [0.5, 0.5]])  # f = [Fl, Fr] = T [Fs, Fd]
+_ROTOR_INV = np.linalg.inv(ROTOR_MATRIX)
+
+
+def rotor_limit(params) -> float:
+    """The per-rotor thrust limit of ``params`` [N]: ``Params.rotor_max`` where it exists,
+    else (M + m) g (thrust-to-weight ratio 2)."""
+    value = getattr(params, "rotor_max", None)
+    return float(value) if value is not None else float((params.M + params.m) * params.g)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +86,7 @@ class OSQPSettings:
     rho: float = 0.1
     check_termination: int = 5
     adaptive_rho_interval: int = 25
+    polish_refine_iter: int = 3
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -75,7 +94,10 @@ class OSQPSettings:
 
 @dataclasses.dataclass(frozen=True)
 class MPCSettings:
-    """horizon: N stages (0.2 s at dt = 0.01). u_min, u_max [2]: hard input bounds [N].
+    """horizon: N stages (0.2 s at dt = 0.01). bounds: "rotor" (default: each rotor
+    thrust in [0, rotor_max], rotor_max None -> the design's limit, ``rotor_limit``) or
+    "report" (u_min <= [Fs, Fd] <= u_max, the report's |Fs| <= 10, |Fd| <= 0.5).
+    u_min, u_max [2]: the "report" input bounds [N].
     x_min, x_max [8]: soft state bounds (+-inf where unbounded). weights: "tracking" or
     "report". rho, rho2: exact-penalty weights of the slacks. soft_row_scale: the soft
     bound rows are multiplied by this factor (a per-row conditioning that OSQP's scaling
@@ -85,6 +107,8 @@ class MPCSettings:
     fewer iterations here where the soft bounds become active (see the benchmark)."""
 
     horizon: int = 20
+    bounds: str = "rotor"
+    rotor_max: float | None = None
     u_min: tuple[float, ...] = (-10.0, -0.5)
     u_max: tuple[float, ...] = (10.0, 0.5)
     x_min: tuple[float, ...] = (-0.1, -0.1, -0.5, -0.5, -INF, -INF, -INF, -INF)
@@ -114,6 +138,20 @@ class MPCSettings:
             np.array(self.x_min) >= np.array(self.x_max)
         ):
             raise InputError("every lower bound must be below its upper bound")
+        if self.bounds not in BOUNDS:
+            raise InputError(f"bounds must be one of {BOUNDS}, got {self.bounds!r}")
+        if self.rotor_max is not None:
+            if (
+                isinstance(self.rotor_max, bool)
+                or not (
+                    isinstance(self.rotor_max, (int, float, np.floating)) and self.rotor_max > 0
+                )
+                or not np.isfinite(self.rotor_max)
+            ):
+                raise InputError(
+                    f"rotor_max must be a positive number of newtons, got {self.rotor_max!r}"
+                )
+            object.__setattr__(self, "rotor_max", float(self.rotor_max))
         if self.weights not in ("tracking", "report"):
             raise InputError(f"weights must be 'tracking' or 'report', got {self.weights!r}")
         if not (self.rho > 0 and self.rho2 >= 0):
@@ -210,7 +248,8 @@ class MPCController:
         self._patB = np.argwhere(patB)
         rows, cols, src = [], [], []
         # src ids: 0 = +1, 1 = -1, 2 = +kappa, 3 = -kappa (the soft-bound rows are scaled
-        # by kappa, which speeds OSQP up where they are active), 4.. = dynamics entries
+        # by kappa, which speeds OSQP up where they are active), 4 = +1/2, 5 = -1/2 (the
+        # rotor rows T du), 6.. = dynamics entries
         nA, nB = len(self._patA), len(self._patB)
         per_stage = nA + nB
         r = 0
@@ -221,15 +260,24 @@ class MPCController:
             for i in range(ne):
                 rows.append(r + i), cols.append((k + 1) * ne + i), src.append(0)
             for n_, (i, j) in enumerate(self._patA):
-                rows.append(r + i), cols.append(k * ne + j), src.append(4 + k * per_stage + n_)
+                rows.append(r + i), cols.append(k * ne + j), src.append(_DYN + k * per_stage + n_)
             for n_, (i, j) in enumerate(self._patB):
                 rows.append(r + i), cols.append(self.iu0 + k * nu + j)
-                src.append(4 + k * per_stage + nA + n_)
+                src.append(_DYN + k * per_stage + nA + n_)
             r += ne
         self._r_dyn = (ne, r)
-        for k in range(N):  # input bounds
-            for j in range(nu):
-                rows.append(r + k * nu + j), cols.append(self.iu0 + k * nu + j), src.append(0)
+        rotor = s.bounds == "rotor"
+        for k in range(N):  # input bounds: T du_k (rotor) or du_k (report)
+            for i in range(nu):
+                for j in range(nu):
+                    if rotor:
+                        value = 4 if ROTOR_MATRIX[i, j] > 0 else 5
+                    elif i == j:
+                        value = 0
+                    else:
+                        continue
+                    rows.append(r + k * nu + i), cols.append(self.iu0 + k * nu + j)
+                    src.append(value)
         self._r_u = r
         r += N * nu
         for k in range(1, N + 1):  # soft state bounds: dx + s >= lo', dx - s <= hi'
@@ -254,9 +302,10 @@ class MPCController:
         order = M.data.astype(int) - 1  # for each CSC slot, the entry it holds
         self._slot_src = src[order]
         kappa = self.settings.soft_row_scale
-        const = np.array([1.0, -1.0, kappa, -kappa, 0.0])[np.minimum(self._slot_src, 4)]
-        self._dyn_slots = np.flatnonzero(self._slot_src >= 4)
-        self._dyn_src = self._slot_src[self._dyn_slots] - 4
+        const = np.array([1.0, -1.0, kappa, -kappa, 0.5, -0.5, 0.0])
+        const = const[np.minimum(self._slot_src, _DYN)]
+        self._dyn_slots = np.flatnonzero(self._slot_src >= _DYN)
+        self._dyn_src = self._slot_src[self._dyn_slots] - _DYN
         # dynamics values for every time step, [steps, per_stage], entries -A, -B
         A_vals = -d.A[:, self._patA[:, 0], self._patA[:, 1]]
         B_vals = -d.B[:, self._patB[:, 0], self._patB[:, 1]]
@@ -267,9 +316,15 @@ class MPCController:
         self._fill_Ax(0)
         self.Aqp.data[:] = self._Ax
         # bounds for every time step
-        umin, umax = np.array(s.u_min), np.array(s.u_max)
-        self._du_lo = umin - d.u_ref  # [steps, 2]
-        self._du_hi = umax - d.u_ref
+        if rotor:  # 0 <= T (u* + du) <= rotor_max
+            self.rotor_max = s.rotor_max if s.rotor_max is not None else rotor_limit(d.params)
+            f_ref = d.u_ref @ ROTOR_MATRIX.T
+            self._du_lo = -f_ref  # [steps, 2], rows of T du
+            self._du_hi = self.rotor_max - f_ref
+        else:
+            self.rotor_max = None
+            self._du_lo = np.array(s.u_min) - d.u_ref  # [steps, 2]
+            self._du_hi = np.array(s.u_max) - d.u_ref
         lo, hi = np.array(s.x_min)[self.bounded], np.array(s.x_max)[self.bounded]
         self._dx_lo = lo - d.x_ref[:, self.bounded]  # [steps+1, nb]
         self._dx_hi = hi - d.x_ref[:, self.bounded]
@@ -353,6 +408,18 @@ class MPCController:
             self._solver.warm_start(x=x_prev[self._shift_x], y=y_prev[self._shift_y])
         return self._solver.solve(raise_error=False)
 
+    def saturate(self, u: np.ndarray) -> tuple[np.ndarray, float]:
+        """The input u [2] projected onto the hard bounds (in rotor space for
+        bounds="rotor": each rotor thrust clipped to [0, rotor_max]), and the largest
+        excess before projection [N]."""
+        if self.rotor_max is not None:
+            f = ROTOR_MATRIX @ u
+            excess = float(max(-f.min(), f.max() - self.rotor_max, 0.0))
+            return _ROTOR_INV @ np.clip(f, 0.0, self.rotor_max), excess
+        lo, hi = np.array(self.settings.u_min), np.array(self.settings.u_max)
+        excess = float(np.max(np.maximum(lo - u, u - hi), initial=0.0))
+        return np.clip(u, lo, hi), excess
+
     def __call__(self, t: int, x: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
         d, st = self.design, self.stats
@@ -364,7 +431,6 @@ class MPCController:
         st["iterations"].append(res.info.iter)
         st["status"].append(status)
         ok = res.info.status_val in (1, 2) and np.all(np.isfinite(res.x))  # solved (inaccurate)
-        lo, hi = np.array(self.settings.u_min), np.array(self.settings.u_max)
         if ok:
             du = res.x[self.iu0 : self.iu0 + self.N * self.nu].reshape(self.N, self.nu)
             self._prev = (res.x.copy(), res.y.copy())
@@ -381,9 +447,8 @@ class MPCController:
             else:
                 u = d.u_ref[k] + d.K[k] @ e0
             st["slack_max"].append(float("nan"))
-        violation = float(np.max(np.maximum(lo - u, u - hi), initial=0.0))
+        u, violation = self.saturate(u)
         st["clipped"] = max(st["clipped"], violation)
-        u = np.clip(u, lo, hi)
         if d.integral:
             self.z = d.integrate(t, x, self.z)
         st["call_time_ms"].append(1e3 * (time.perf_counter() - t0))

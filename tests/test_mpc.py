@@ -4,21 +4,32 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mpc_reference import T_ROTOR, reference_plan
 
 from quadmj.errors import InputError
-from quadmj.mpc import MPCController, MPCSettings, OSQPSettings
+from quadmj.mpc import MPCController, MPCSettings, OSQPSettings, rotor_limit
 from quadmj.runs import solve_task
 from quadmj.sim import ModelPlant, MujocoPlant, Scenario, run_closed_loop
 from quadmj.tasks import get_task
 from quadmj.tracking import LQRController, TrackingWeights, design_tracking
 
-TIGHT = OSQPSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=200_000, polishing=True)
-WIDE = dict(u_min=(-1e3, -1e3), u_max=(1e3, 1e3), x_min=(-np.inf,) * 8, x_max=(np.inf,) * 8)
+TIGHT = OSQPSettings(
+    eps_abs=1e-10, eps_rel=1e-10, max_iter=200_000, polishing=True, polish_refine_iter=20
+)
+WIDE = dict(
+    bounds="report",
+    u_min=(-1e3, -1e3),
+    u_max=(1e3, 1e3),
+    x_min=(-np.inf,) * 8,
+    x_max=(np.inf,) * 8,
+)
+WIDE_ROTOR = dict(rotor_max=1e3, x_min=(-np.inf,) * 8, x_max=(np.inf,) * 8)
+HARD_START = np.r_[0.05, -0.08, 0.6, 0.35, 0.8, -0.5, 2.0, 0.0]  # rotor and soft bounds active
 
 
 @pytest.fixture(scope="module")
 def design():
-    task = get_task("2", {"duration": 3.0})
+    task = get_task("2", {"duration": 4.5})  # 3 s: u* violates the rotor limits
     _, res = solve_task(task)
     d = design_tracking(res.x, res.u, weights=TrackingWeights.from_task(task), dt=task.dt, pad=20)
     return d, res
@@ -31,7 +42,57 @@ def test_unconstrained_mpc_equals_lqr(design, rng):
     for t in (0, 57, 150, 280, len(res.u) - 1):
         x = res.x[t] + 0.05 * rng.normal(size=8)
         mpc.reset(), lqr.reset()
-        np.testing.assert_allclose(mpc(t, x), lqr(t, x), rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(mpc(t, x), lqr(t, x), rtol=0, atol=1e-8)
+
+
+def test_mpc_with_inactive_rotor_bounds_equals_lqr(design, rng):
+    d, res = design
+    mpc = MPCController(d, MPCSettings(osqp=TIGHT, **WIDE_ROTOR))
+    lqr = LQRController(d)
+    for t in (0, 57, 150, 280):
+        x = res.x[t] + 0.003 * rng.normal(size=8)
+        mpc.reset(), lqr.reset()
+        u_lqr = lqr(t, x)
+        assert np.all(T_ROTOR @ u_lqr > 0)  # the lower rotor bound is inactive too
+        np.testing.assert_allclose(mpc(t, x), u_lqr, rtol=0, atol=1e-8)
+
+
+@pytest.mark.parametrize("bounds", ["rotor", "report"])
+def test_constrained_steps_equal_a_tightly_solved_reference_qp(design, bounds):
+    d, res = design
+    settings = MPCSettings(bounds=bounds, osqp=TIGHT)
+    mpc = MPCController(d, settings)
+    rotor_max = rotor_limit(d.params)
+    active = 0
+    for t, scale in ((0, 1.0), (60, -0.7), (150, 0.5)):
+        x = res.x[t] + scale * HARD_START
+        mpc.reset()
+        u = mpc(t, x)
+        du, slack = reference_plan(d, settings, t, d.error(t, x, np.zeros(2)), rotor_max=rotor_max)
+        u_ref, _ = mpc.saturate(d.u_ref[t] + du[0])
+        np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-6)
+        plan_u = d.u_ref[t : t + settings.horizon] + du
+        if bounds == "rotor":
+            f = plan_u @ T_ROTOR.T
+            active += np.sum((f < 1e-7) | (f > rotor_max - 1e-7))
+        else:
+            active += np.sum(np.abs(plan_u[:, 1]) > 0.5 - 1e-7)
+        active += np.sum(slack > 1e-7)
+        assert mpc.stats["failures"] == []
+    assert active > 0  # the test compares constrained solutions
+
+
+def test_applied_input_respects_the_rotor_limits(design):
+    d, res = design
+    mpc = MPCController(d, MPCSettings())
+    assert mpc.rotor_max == pytest.approx(rotor_limit(d.params))
+    assert rotor_limit(d.params) == pytest.approx((0.028 + 0.04) * 9.81)
+    x0 = res.x[0] + HARD_START
+    cl = run_closed_loop(ModelPlant(dt=0.01), mpc, x0=x0, x_opt=res.x, u_opt=res.u, steps=100)
+    f = cl.u @ T_ROTOR.T
+    assert cl.status == "ok"
+    assert f.min() >= -1e-12 and f.max() <= mpc.rotor_max + 1e-12
+    assert np.sum(np.isclose(f, mpc.rotor_max) | np.isclose(f, 0, atol=1e-9)) > 0  # saturated
 
 
 def test_update_equals_a_freshly_built_qp(design, rng):
@@ -55,7 +116,7 @@ def test_update_equals_a_freshly_built_qp(design, rng):
 
 def test_input_bounds_are_exact_and_state_bounds_soft(design):
     d, res = design
-    mpc = MPCController(d, MPCSettings())
+    mpc = MPCController(d, MPCSettings(bounds="report"))
     x0 = Scenario().initial_state(res.x[0])
     cl = run_closed_loop(ModelPlant(dt=0.01), mpc, x0=x0, x_opt=res.x, u_opt=res.u)
     assert cl.status == "ok" and np.all(np.isfinite(cl.u))
@@ -71,7 +132,8 @@ def test_failed_qp_is_reported_and_falls_back(design):
     st = cl.controller_stats
     assert st["failures"] and st["failures"][0][1] == "maximum iterations reached"
     assert st["fallbacks"] == len(st["failures"])
-    assert np.all(np.isfinite(cl.u)) and np.all(np.abs(cl.u[:, 1]) <= 0.5)
+    f = cl.u @ T_ROTOR.T
+    assert np.all(np.isfinite(cl.u)) and f.min() >= -1e-12 and f.max() <= mpc.rotor_max + 1e-12
 
 
 def test_report_weights_are_selectable(design):
@@ -90,6 +152,8 @@ def test_report_weights_are_selectable(design):
         ({"u_min": (1, 1), "u_max": (0, 0)}, "below"),
         ({"weights": "mine"}, "weights must be"),
         ({"x_min": (0,) * 7}, "x_min must be 8"),
+        ({"bounds": "box"}, "bounds must be one of"),
+        ({"rotor_max": -1.0}, "rotor_max must be a positive"),
     ],
 )
 def test_mpc_settings_validation(kwargs, match):
@@ -105,9 +169,11 @@ def test_perturbed_starts_complete_in_mujoco(perturb):
     _, res = solve_task(task)
     d = design_tracking(res.x, res.u, weights=TrackingWeights.from_task(task), dt=task.dt, pad=20)
     x0 = Scenario(perturb=perturb).initial_state(res.x[0])
-    cl = run_closed_loop(MujocoPlant(dt=task.dt), MPCController(d), x0=x0, x_opt=res.x, u_opt=res.u)
+    mpc = MPCController(d)
+    cl = run_closed_loop(MujocoPlant(dt=task.dt), mpc, x0=x0, x_opt=res.x, u_opt=res.u)
     assert cl.status == "ok" and np.all(np.isfinite(cl.x)) and np.all(np.isfinite(cl.u))
-    assert np.all(np.abs(cl.u[:, 0]) <= 10.0) and np.all(np.abs(cl.u[:, 1]) <= 0.5)
+    f = cl.u @ T_ROTOR.T
+    assert f.min() >= -1e-12 and f.max() <= mpc.rotor_max + 1e-12
     pos = np.hypot(cl.error[:, 0], cl.error[:, 1])
     assert pos[cl.t >= 5.0].max() < 5e-3 and pos[-1] < 5e-3
     lo = np.array([-0.1, -0.1, -0.5, -0.5])
