@@ -32,7 +32,9 @@ from quadmj.tasks import get_task
 from quadmj.tracking import LQRController, TrackingWeights, design_tracking
 from quadmj.variants import AIR_DENSITY, Mismatch
 
-TIGHT = OSQPSettings(eps_abs=1e-10, eps_rel=1e-10, max_iter=400_000, polishing=True)
+TIGHT = OSQPSettings(
+    eps_abs=1e-10, eps_rel=1e-10, max_iter=400_000, polishing=True, polish_refine_iter=20
+)
 INPUT_ONLY = dict(x_min=(-np.inf,) * 8, x_max=(np.inf,) * 8)
 
 
@@ -48,11 +50,9 @@ class _Audited(MPCController):
         e0 = self.design.error(t, x, self.z)
         u = super().__call__(t, x)
         if t % 10 == 0:
-            k = min(t, self.design.steps - self.N)
-            ref = self._tight.solve_qp(k, e0)
-            du = ref.x[self._tight.iu0 : self._tight.iu0 + 2]
-            lo, hi = np.array(self.settings.u_min), np.array(self.settings.u_max)
-            u_ref = np.clip(self.design.u_ref[k] + du, lo, hi)
+            k = min(t, self.problem.last)
+            ref, _ = self._tight.solve_qp(t, e0)
+            u_ref, _ = self.saturate(self.design.u_ref[k] + ref.du[0])
             self.input_error.append(float(np.max(np.abs(u - u_ref))))
         return u
 
@@ -64,6 +64,7 @@ def mpc_table(label, design, plant, x0, x_opt, u_opt, steps, bounds):
         "OSQP warm start": dict(shift_warm_start=False),
         "cold start": dict(shift_warm_start=False, osqp=OSQPSettings(warm_starting=False)),
     }
+    bounds = dict(bounds, qp="osqp", budget_ms=np.inf)  # this table is about OSQP itself
     for name, kw in variants.items():
         settings = MPCSettings(**bounds, **kw)
         tight = MPCSettings(**bounds, osqp=TIGHT)

@@ -1,4 +1,5 @@
-"""OSQP MPC: equivalence with LQR, update == rebuild, bounds, failures, perturbed starts."""
+"""MPC: both QP back ends against LQR and an independent tightly solved QP, the
+condensing recursion, update == rebuild, budgets, fallbacks, deadline counts."""
 
 from __future__ import annotations
 
@@ -6,8 +7,18 @@ import numpy as np
 import pytest
 from mpc_reference import T_ROTOR, reference_plan
 
+from quadmj.equilibria import hover
 from quadmj.errors import InputError
-from quadmj.mpc import MPCController, MPCSettings, OSQPSettings, rotor_limit
+from quadmj.mpc import (
+    DAQPSettings,
+    MPCController,
+    MPCProblem,
+    MPCSettings,
+    OSQPSettings,
+    make_backend,
+    rotor_limit,
+)
+from quadmj.mpc.condense import Condenser, condense, condense_plain
 from quadmj.runs import solve_task
 from quadmj.sim import ModelPlant, MujocoPlant, Scenario, run_closed_loop
 from quadmj.tasks import get_task
@@ -16,6 +27,8 @@ from quadmj.tracking import LQRController, TrackingWeights, design_tracking
 TIGHT = OSQPSettings(
     eps_abs=1e-10, eps_rel=1e-10, max_iter=200_000, polishing=True, polish_refine_iter=20
 )
+NO_BUDGET = dict(budget_ms=np.inf)  # results must not depend on the machine's load
+SOLVERS = {"daqp": dict(qp="daqp"), "osqp": dict(qp="osqp", osqp=TIGHT)}
 WIDE = dict(
     bounds="report",
     u_min=(-1e3, -1e3),
@@ -29,15 +42,16 @@ HARD_START = np.r_[0.05, -0.08, 0.6, 0.35, 0.8, -0.5, 2.0, 0.0]  # rotor and sof
 
 @pytest.fixture(scope="module")
 def design():
-    task = get_task("2", {"duration": 4.5})  # 3 s: u* violates the rotor limits
+    task = get_task("2", {"duration": 4.5})  # 3 s: u* itself violates the rotor limits
     _, res = solve_task(task)
     d = design_tracking(res.x, res.u, weights=TrackingWeights.from_task(task), dt=task.dt, pad=20)
     return d, res
 
 
-def test_unconstrained_mpc_equals_lqr(design, rng):
+@pytest.mark.parametrize("qp", SOLVERS)
+def test_unconstrained_mpc_equals_lqr(design, rng, qp):
     d, res = design
-    mpc = MPCController(d, MPCSettings(osqp=TIGHT, **WIDE))
+    mpc = MPCController(d, MPCSettings(**SOLVERS[qp], **WIDE, **NO_BUDGET))
     lqr = LQRController(d)
     for t in (0, 57, 150, 280, len(res.u) - 1):
         x = res.x[t] + 0.05 * rng.normal(size=8)
@@ -45,9 +59,10 @@ def test_unconstrained_mpc_equals_lqr(design, rng):
         np.testing.assert_allclose(mpc(t, x), lqr(t, x), rtol=0, atol=1e-8)
 
 
-def test_mpc_with_inactive_rotor_bounds_equals_lqr(design, rng):
+@pytest.mark.parametrize("qp", SOLVERS)
+def test_mpc_with_inactive_rotor_bounds_equals_lqr(design, rng, qp):
     d, res = design
-    mpc = MPCController(d, MPCSettings(osqp=TIGHT, **WIDE_ROTOR))
+    mpc = MPCController(d, MPCSettings(**SOLVERS[qp], **WIDE_ROTOR, **NO_BUDGET))
     lqr = LQRController(d)
     for t in (0, 57, 150, 280):
         x = res.x[t] + 0.003 * rng.normal(size=8)
@@ -57,18 +72,24 @@ def test_mpc_with_inactive_rotor_bounds_equals_lqr(design, rng):
         np.testing.assert_allclose(mpc(t, x), u_lqr, rtol=0, atol=1e-8)
 
 
+@pytest.mark.parametrize("qp", SOLVERS)
 @pytest.mark.parametrize("bounds", ["rotor", "report"])
-def test_constrained_steps_equal_a_tightly_solved_reference_qp(design, bounds):
+def test_constrained_steps_equal_a_tightly_solved_reference_qp(design, bounds, qp):
     d, res = design
-    settings = MPCSettings(bounds=bounds, osqp=TIGHT)
+    settings = MPCSettings(bounds=bounds, **SOLVERS[qp], **NO_BUDGET)
     mpc = MPCController(d, settings)
     rotor_max = rotor_limit(d.params)
     active = 0
-    for t, scale in ((0, 1.0), (60, -0.7), (150, 0.5)):
+    for t, scale in ((0, 1.0), (60, -0.7), (150, 0.5), (300, 1.2)):
         x = res.x[t] + scale * HARD_START
         mpc.reset()
         u = mpc(t, x)
-        du, slack = reference_plan(d, settings, t, d.error(t, x, np.zeros(2)), rotor_max=rotor_max)
+        e0 = d.error(t, x, np.zeros(2))
+        du, slack = reference_plan(d, settings, t, e0, rotor_max=rotor_max)
+        sol, _ = mpc.solve_qp(t, e0)
+        assert sol.ok
+        np.testing.assert_allclose(sol.du, du, rtol=0, atol=1e-6)  # the whole plan
+        np.testing.assert_allclose(sol.slack_max, slack.max(), rtol=0, atol=1e-6)
         u_ref, _ = mpc.saturate(d.u_ref[t] + du[0])
         np.testing.assert_allclose(u, u_ref, rtol=0, atol=1e-6)
         plan_u = d.u_ref[t : t + settings.horizon] + du
@@ -82,36 +103,43 @@ def test_constrained_steps_equal_a_tightly_solved_reference_qp(design, bounds):
     assert active > 0  # the test compares constrained solutions
 
 
-def test_applied_input_respects_the_rotor_limits(design):
-    d, res = design
-    mpc = MPCController(d, MPCSettings())
-    assert mpc.rotor_max == pytest.approx(rotor_limit(d.params))
-    assert rotor_limit(d.params) == pytest.approx((0.028 + 0.04) * 9.81)
-    x0 = res.x[0] + HARD_START
-    cl = run_closed_loop(ModelPlant(dt=0.01), mpc, x0=x0, x_opt=res.x, u_opt=res.u, steps=100)
-    f = cl.u @ T_ROTOR.T
-    assert cl.status == "ok"
-    assert f.min() >= -1e-12 and f.max() <= mpc.rotor_max + 1e-12
-    assert np.sum(np.isclose(f, mpc.rotor_max) | np.isclose(f, 0, atol=1e-9)) > 0  # saturated
+def test_condensing_recursion_equals_plain_products(design):
+    d, _ = design
+    p = MPCProblem(d, MPCSettings())
+    args = (p.A, p.B, p.S_inv, p.Q, p.R, p.terminal, p.bounded, p.N)
+    c = Condenser(*args)
+    batched = condense(*args, nt=p.last + 1)
+    e0 = np.linspace(-0.3, 0.4, d.ne)
+    for t in range(p.last + 1):  # every step by the recursion from t = 0
+        c.at(t)
+        if t in (0, 1, 37, p.last):
+            H, F, G, G0 = condense_plain(*args, t=t)
+            scale = np.abs(H).max()
+            np.testing.assert_allclose(c.H, H, rtol=0, atol=1e-12 * scale)
+            np.testing.assert_allclose(batched.H[t], H, rtol=0, atol=1e-12 * scale)
+            f, ebar = c.linear_terms(e0)
+            np.testing.assert_allclose(f, F @ e0, rtol=1e-10, atol=1e-12 * np.abs(F).max())
+            np.testing.assert_allclose(ebar.ravel(), G0 @ e0, rtol=1e-12, atol=1e-14)
+            Gc = c.Gam[:, p.bounded, :].reshape(G.shape)
+            np.testing.assert_allclose(Gc, G, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(batched.G[t], G, rtol=1e-12, atol=1e-14)
 
 
-def test_update_equals_a_freshly_built_qp(design, rng):
+@pytest.mark.parametrize("qp", SOLVERS)
+def test_update_equals_a_freshly_built_qp(design, rng, qp):
     d, res = design
-    settings = MPCSettings(osqp=TIGHT)
+    settings = MPCSettings(**SOLVERS[qp], **NO_BUDGET)
     running = MPCController(d, settings)
     for t in range(40):  # many updates with changing A_t, B_t, P_t+N and bounds
         running(t, res.x[t] + 0.02 * rng.normal(size=8))
     t = 40
-    e0 = d.error(t, res.x[t] + np.r_[0.05, -0.08, 0.3, 0.25, 0, 0, 0, 0], running.z)
-    fresh = MPCController(d, settings)
-    fresh.z = running.z.copy()
-    sol_running = running.solve_qp(t, e0)
-    sol_fresh = fresh.solve_qp(t, e0)
-    assert sol_running.info.status == sol_fresh.info.status == "solved"
-    np.testing.assert_allclose(sol_running.x, sol_fresh.x, rtol=1e-6, atol=1e-7)
-    # and the fresh matrices are the ones the running solver holds
-    np.testing.assert_array_equal(running._Ax, fresh._Ax)
-    np.testing.assert_array_equal(running._Px, fresh._Px)
+    e0 = d.error(t, res.x[t] + HARD_START, running.z)
+    fresh = make_backend(MPCProblem(d, settings))
+    fresh.update(t, e0)
+    sol_fresh = fresh.solve()
+    sol_running, _ = running.solve_qp(t, e0)
+    assert sol_running.ok and sol_fresh.ok
+    np.testing.assert_allclose(sol_running.du, sol_fresh.du, rtol=0, atol=1e-9)
 
 
 def test_input_bounds_are_exact_and_state_bounds_soft(design):
@@ -124,25 +152,93 @@ def test_input_bounds_are_exact_and_state_bounds_soft(design):
     assert np.max(np.abs(cl.u[:, 1])) == pytest.approx(0.5)  # the Fd bound is active
 
 
-def test_failed_qp_is_reported_and_falls_back(design):
+@pytest.mark.parametrize("qp", SOLVERS)
+def test_applied_input_respects_the_rotor_limits(design, qp):
     d, res = design
-    mpc = MPCController(d, MPCSettings(osqp=OSQPSettings(max_iter=1)))
-    x0 = Scenario().initial_state(res.x[0])
+    mpc = MPCController(d, MPCSettings(qp=qp))
+    assert mpc.rotor_max == pytest.approx(rotor_limit(d.params))
+    assert rotor_limit(d.params) == pytest.approx((0.028 + 0.04) * 9.81)
+    x0 = res.x[0] + HARD_START
+    cl = run_closed_loop(ModelPlant(dt=0.01), mpc, x0=x0, x_opt=res.x, u_opt=res.u, steps=100)
+    f = cl.u @ T_ROTOR.T
+    assert cl.status == "ok"
+    assert f.min() >= -1e-12 and f.max() <= mpc.rotor_max + 1e-12
+    assert np.sum(np.isclose(f, mpc.rotor_max) | np.isclose(f, 0, atol=1e-9)) > 0  # saturated
+
+
+@pytest.mark.parametrize(
+    "settings, status",
+    [
+        (MPCSettings(qp="osqp", osqp=OSQPSettings(max_iter=1), **NO_BUDGET), "maximum iter"),
+        (MPCSettings(qp="daqp", daqp=DAQPSettings(iter_limit=1), **NO_BUDGET), "iteration limit"),
+    ],
+)
+def test_failed_qp_is_reported_and_falls_back(design, settings, status):
+    d, res = design
+    mpc = MPCController(d, settings)
+    x0 = res.x[0] + HARD_START
     cl = run_closed_loop(ModelPlant(dt=0.01), mpc, x0=x0, x_opt=res.x, u_opt=res.u, steps=50)
     st = cl.controller_stats
-    assert st["failures"] and st["failures"][0][1] == "maximum iterations reached"
+    assert st["failures"] and st["failures"][0][1].startswith(status)
     assert st["fallbacks"] == len(st["failures"])
     f = cl.u @ T_ROTOR.T
     assert np.all(np.isfinite(cl.u)) and f.min() >= -1e-12 and f.max() <= mpc.rotor_max + 1e-12
 
 
-def test_report_weights_are_selectable(design):
+def test_a_qp_over_budget_is_not_used(design):
+    """Budget 1 ns: every QP overruns; the first step is the LQR law saturated in rotor
+    space, and so is every later one (no plan ever arrives in time)."""
     d, res = design
-    mpc = MPCController(d, MPCSettings(weights="report"))
-    Q, R, term = mpc._weights()
-    np.testing.assert_array_equal(np.diag(Q)[:8], 1.0)
-    np.testing.assert_array_equal(R, 0.5 * np.eye(2))
-    np.testing.assert_array_equal(term[0][:8, :8], 10 * np.eye(8))
+    mpc = MPCController(d, MPCSettings(budget_ms=1e-6))
+    x0 = res.x[0] + HARD_START
+    cl = run_closed_loop(ModelPlant(dt=0.01), mpc, x0=x0, x_opt=res.x, u_opt=res.u, steps=30)
+    st = mpc.stats
+    assert st.budget_overruns == st.fallbacks == 30
+    assert all(status == "time limit" for _, status in st.failures)  # DAQP's own limit
+    u_lqr, _ = mpc.saturate(d.u_ref[0] + d.K[0] @ d.error(0, cl.x[0], np.zeros(2)))
+    np.testing.assert_allclose(cl.u[0], u_lqr, rtol=0, atol=1e-12)
+    assert np.max(cl.u @ T_ROTOR.T) == pytest.approx(mpc.rotor_max)  # saturated by the law
+
+
+def test_fallback_applies_the_previous_plan_shifted(design):
+    """Solve one QP in time, then nothing in time: the next steps apply its plan."""
+    d, res = design
+    ok = MPCController(d, MPCSettings(**NO_BUDGET))
+    x0 = res.x[0] + 0.3 * HARD_START
+    u0 = ok(0, x0)
+    sol, _ = ok.solve_qp(0, d.error(0, x0, np.zeros(2)))
+    late = MPCController(d, MPCSettings(**NO_BUDGET))
+    assert np.allclose(late(0, x0), u0)
+    object.__setattr__(late, "budget_ms", 1e-6)  # from now on every QP is late
+    for t in (1, 2, 5):
+        u = late(t, res.x[t])
+        expected, _ = late.saturate(d.u_ref[t] + sol.du[t])
+        np.testing.assert_allclose(u, expected, rtol=0, atol=1e-9)
+    assert late.stats.fallbacks == 3 and late.stats.budget_overruns == 3
+
+
+def test_deadline_misses_count_calls_longer_than_the_period():
+    """A design with a 10 us period: every call (tens of us) misses its deadline."""
+    x, u = hover(0.0, 0.0)
+    dt = 1e-5
+    X, U = np.repeat(x[None], 41, 0), np.repeat(u[None], 40, 0)
+    w = TrackingWeights(Q=(1,) * 8, R=(1, 1), QT=(1,) * 8)
+    d = design_tracking(X, U, weights=w, dt=dt, pad=5)
+    mpc = MPCController(d, MPCSettings(horizon=5, budget_ms=np.inf))
+    for t in range(10):
+        mpc(t, x)
+    st = dict(mpc.stats)  # a mapping, as ClosedLoop stores it
+    assert st["period_ms"] == pytest.approx(0.01)
+    assert st["deadline_misses"] == 10 and st["budget_overruns"] == 0
+    assert len(st["call_time_ms"]) == 10 and min(st["call_time_ms"]) > 0.01
+
+
+def test_report_weights_are_selectable(design):
+    d, _ = design
+    p = MPCProblem(d, MPCSettings(weights="report"))
+    np.testing.assert_array_equal(np.diag(p.Q)[:8], 1.0)
+    np.testing.assert_array_equal(p.R, 0.5 * np.eye(2))
+    np.testing.assert_array_equal(p.terminal[0][:8, :8], 10 * np.eye(8))
 
 
 @pytest.mark.parametrize(
@@ -154,6 +250,8 @@ def test_report_weights_are_selectable(design):
         ({"x_min": (0,) * 7}, "x_min must be 8"),
         ({"bounds": "box"}, "bounds must be one of"),
         ({"rotor_max": -1.0}, "rotor_max must be a positive"),
+        ({"qp": "gurobi"}, "qp must be one of"),
+        ({"budget_ms": 0}, "budget_ms must be a positive"),
     ],
 )
 def test_mpc_settings_validation(kwargs, match):
@@ -162,14 +260,18 @@ def test_mpc_settings_validation(kwargs, match):
 
 
 @pytest.mark.integration
+@pytest.mark.parametrize("qp", ["daqp", "osqp"])
 @pytest.mark.parametrize("perturb", [{"theta": 0.1}, {"alpha": 0.3, "theta": 0.25}])
-def test_perturbed_starts_complete_in_mujoco(perturb):
-    """The report's MPC went infeasible (NaN) from these starts."""
+def test_perturbed_starts_complete_in_mujoco(perturb, qp):
+    """The report's MPC went infeasible (NaN) from these starts. (OSQP without a budget:
+    its tails overrun the default 5 ms, the fallbacks then cost a few mm of state bound;
+    the benchmark counts them.)"""
     task = get_task("2")
     _, res = solve_task(task)
     d = design_tracking(res.x, res.u, weights=TrackingWeights.from_task(task), dt=task.dt, pad=20)
     x0 = Scenario(perturb=perturb).initial_state(res.x[0])
-    mpc = MPCController(d)
+    budget = {} if qp == "daqp" else NO_BUDGET
+    mpc = MPCController(d, MPCSettings(qp=qp, **budget))
     cl = run_closed_loop(MujocoPlant(dt=task.dt), mpc, x0=x0, x_opt=res.x, u_opt=res.u)
     assert cl.status == "ok" and np.all(np.isfinite(cl.x)) and np.all(np.isfinite(cl.u))
     f = cl.u @ T_ROTOR.T

@@ -1,0 +1,171 @@
+"""The MPC QP condensed to the inputs (``quadmj.mpc.condense``), solved by DAQP.
+
+Variables (``Layout``): V = [v_0; ...; v_{N-1}] [2N], v_k = S du_k, so the hard input
+bounds are DAQP's simple bounds (the first 2N constraints). The soft state bounds are
+DAQP's general constraints: the rows (k, b) of G V + G0 e_0 in [dx_lo, dx_hi] whose G row
+is not structurally zero (with Euler steps the bounded positions and angles of e_1 do
+not depend on v_0: those rows are constants of the QP, left out, and only enter the
+reported slack). DAQP's soft constraints (sense 8) relax them with a slack of cost
+w s + s^2 / (2 rho_s); DAQP measures a row's slack after normalizing the row, so each
+row is normalized here (norm n) and given w = rho n, rho_s = 1 / (rho2 n^2): the same
+exact L1 penalty rho s + rho2 s^2 / 2 on the slack s in state units as the sparse QP.
+
+Each step: the structured condensing recursion (t -> t+1), DAQP's ``update`` of H, f,
+the rows and their bounds, and a solve from the previous working set (DAQP keeps it
+across updates). Exit flags 1 (optimal) and 2 (optimal with soft constraints relaxed)
+are solutions; anything else is a failure reported by its name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .backend import QPSolution
+from .condense import Condenser
+from .problem import MPCProblem
+
+__all__ = ["DAQPBackend", "Layout"]
+
+SOFT = 8  # DAQP's sense flag of a soft constraint
+EXIT_FLAGS = {
+    1: "solved",
+    2: "solved (soft bounds relaxed)",
+    -1: "infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "nonconvex",
+    -6: "initial working set overdetermined",
+    -7: "time limit",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """The condensed QP's layout: v_k = V[v(k)], constraint rows: the 2N simple bounds,
+    then the kept soft rows (``rows``: their indices (k-1) nb + b in G)."""
+
+    N: int
+    nu: int
+    rows: np.ndarray
+
+    def v(self, k: int) -> slice:
+        return slice(k * self.nu, (k + 1) * self.nu)
+
+    @property
+    def nv(self) -> int:
+        return self.N * self.nu
+
+    @property
+    def simple(self) -> slice:
+        return slice(0, self.nv)
+
+    @property
+    def soft(self) -> slice:
+        return slice(self.nv, self.nv + len(self.rows))
+
+
+def _structural_rows(problem: MPCProblem) -> np.ndarray:
+    """Rows of G that are nonzero for some step: from the union sparsity of A and B."""
+    p = problem
+    patA = np.any(p.A != 0, axis=0)
+    patB = np.any(p.B != 0, axis=0) @ (p.S_inv != 0) > 0  # pattern of B S^-1
+    reach = patB.copy()  # pattern of Gam_{k, k-1}; any column block j reaches e_k by A^(k-1-j)
+    rows = []
+    acc = np.zeros(p.ne, dtype=bool)
+    for k in range(1, p.N + 1):
+        acc = acc | np.any(reach, axis=1)  # states touched by some v_j, j < k
+        rows += [(k - 1) * p.nb + b for b, i in enumerate(p.bounded) if acc[i]]
+        reach = (patA.astype(int) @ reach.astype(int)) > 0
+    return np.array(rows, dtype=int)
+
+
+class DAQPBackend:
+    """The condensed MPC QP, solved by DAQP (``quadmj.mpc.backend.QPBackend``).
+
+    time_limit_ms: DAQP's own time limit (None: none)."""
+
+    name = "daqp"
+
+    def __init__(self, problem: MPCProblem, *, time_limit_ms: float | None = None) -> None:
+        self.problem = p = problem
+        self.settings = p.settings.daqp
+        self.condenser = Condenser(p.A, p.B, p.S_inv, p.Q, p.R, p.terminal, p.bounded, p.N)
+        self.layout = Layout(p.N, p.nu, _structural_rows(p))
+        self.time_limit_ms = time_limit_ms
+        self.reset()
+
+    def reset(self) -> None:
+        import daqp
+
+        L = self.layout
+        self._model = daqp.Model()
+        self._ready = False
+        self._sense = np.zeros(L.soft.stop, dtype=np.int32)
+        self._sense[L.soft] = SOFT
+        self._lo = np.zeros(L.soft.stop)
+        self._hi = np.zeros(L.soft.stop)
+        self._rq = np.ones(L.soft.stop)  # reciprocal quadratic soft weights
+        self._w = np.zeros(L.soft.stop)  # linear soft weights
+        self.condenser.t = None
+
+    def update(self, t: int, e0: np.ndarray) -> None:
+        p, L, c = self.problem, self.layout, self.condenser
+        N, nb = p.N, p.nb
+        c.at(t)
+        f, ebar_b = c.linear_terms(e0)
+        G = c.Gam[:, p.bounded, :].reshape(N * nb, L.nv)[L.rows]
+        norms = np.sqrt(np.einsum("ij,ij->i", G, G))
+        norms = np.where(norms > 1e-12, norms, 1.0)
+        G /= norms[:, None]
+        self._offset = ebar_b.ravel()  # the free response of the bounded states, [N nb]
+        lo, hi = self._lo, self._hi
+        lo[L.simple] = p.v_lo[t : t + N].ravel()
+        hi[L.simple] = p.v_hi[t : t + N].ravel()
+        lo[L.soft] = (p.dx_lo[t + 1 : t + N + 1].ravel() - self._offset)[L.rows] / norms
+        hi[L.soft] = (p.dx_hi[t + 1 : t + N + 1].ravel() - self._offset)[L.rows] / norms
+        self._rq[L.soft] = 1.0 / (p.rho2 * norms**2) if p.rho2 > 0 else 1e30
+        self._w[L.soft] = p.rho * norms
+        self._t = t
+        H = c.H.copy()
+        self._keep = (H, f, G)  # the arrays DAQP was given stay alive until the next update
+        if not self._ready or not self.settings.warm_start:
+            if self._ready:
+                import daqp
+
+                self._model = daqp.Model()
+            self._model.setup(H, f, G, hi, lo, self._sense)
+            settings = self.settings.as_dict()
+            if self.time_limit_ms is not None and np.isfinite(self.time_limit_ms):
+                settings["time_limit"] = 1e-3 * self.time_limit_ms
+            self._model.settings = settings
+            self._ready = True
+        else:
+            self._model.update(H=H, f=f, A=G, bupper=hi, blower=lo)
+        self._model.soft_weights(rho_l=self._rq, rho_u=self._rq, w_l=self._w, w_u=self._w)
+
+    def solve(self) -> QPSolution:
+        p, L = self.problem, self.layout
+        V, _, flag, info = self._model.solve()
+        ok = flag in (1, 2) and bool(np.all(np.isfinite(V)))
+        if ok:
+            du = V.reshape(p.N, p.nu) @ p.S_inv.T
+            pred = self.condenser.Gam[:, p.bounded, :].reshape(p.N * p.nb, L.nv) @ V
+            pred += self._offset
+            t = self._t
+            lo = p.dx_lo[t + 1 : t + p.N + 1].ravel()
+            hi = p.dx_hi[t + 1 : t + p.N + 1].ravel()
+            slack = float(np.max(np.maximum(lo - pred, pred - hi), initial=0.0))
+        else:
+            du = np.full((p.N, p.nu), np.nan)
+            slack = float("nan")
+        return QPSolution(
+            ok=ok,
+            status=EXIT_FLAGS.get(int(flag), f"exit flag {int(flag)}"),
+            du=du,
+            slack_max=max(slack, 0.0) if ok else slack,
+            iterations=int(info["iterations"]),
+            solve_time_ms=1e3 * float(info["solve_time"]),
+        )
