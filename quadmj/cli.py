@@ -117,7 +117,13 @@ def _track_settings(args: argparse.Namespace):
         seed=args.seed,
         disturbances=tuple(args.disturb or ()),
     )
-    mpc = MPCSettings(horizon=args.horizon, weights=args.mpc_weights)
+    mpc = MPCSettings(
+        horizon=args.horizon,
+        weights=args.mpc_weights,
+        qp=args.qp,
+        bounds=args.mpc_bounds,
+        budget_ms=args.qp_budget,
+    )
     ics = () if args.no_ics else (tuple(args.ic) if args.ic else DEFAULT_ICS)
     return TrackSettings(
         controller=args.controller,
@@ -262,7 +268,7 @@ def _print_track_table(run, summary: dict) -> None:
         s_ = m["solve_time_ms"]
         rows.append(
             (
-                "MPC solve",
+                f"MPC solve ({run.settings.mpc.qp})",
                 f"p50 {s_['p50']:.3f} ms, p99 {s_['p99']:.3f} ms, max {s_['max']:.2f} ms; "
                 f"{v.qp_failures} failed QPs, {v.deadline_misses} deadline misses",
             )
@@ -547,6 +553,28 @@ def _build_parser() -> argparse.ArgumentParser:
         default="tracking",
         help="MPC weights: the tracking LQR's with its cost-to-go (default) or the "
         "report's Q = I, R = 0.5 I, QT = 10 I",
+    )
+    p.add_argument(
+        "--qp",
+        choices=("daqp", "osqp"),
+        default="daqp",
+        help="MPC QP back end: DAQP on the QP condensed to the inputs (default) or OSQP "
+        "on the sparse QP",
+    )
+    p.add_argument(
+        "--mpc-bounds",
+        choices=("rotor", "report"),
+        default="rotor",
+        help="MPC input bounds: each rotor in [0, F_max] (default) or the report's "
+        "|Fs| <= 10, |Fd| <= 0.5",
+    )
+    p.add_argument(
+        "--qp-budget",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="MPC time budget per QP in ms (default half the control period); a QP over "
+        "it is not used (the previous plan, shifted)",
     )
     p.add_argument(
         "--ic",

@@ -101,4 +101,10 @@ def tracking_metrics(
         out["qp_failures"] = [{"step": int(k), "status": s} for k, s in st["failures"]]
         out["fallbacks"] = int(st["fallbacks"])
         out["clipped_input_violation"] = float(st["clipped"])
+        if "qp_time_ms" in st:  # MPC back ends: update + solve on the wall clock, budget
+            out["qp"] = st["qp"]
+            out["qp_time_ms"] = percentiles(st["qp_time_ms"])
+            out["budget_ms"] = float(st["budget_ms"])
+            out["budget_overruns"] = int(st["budget_overruns"])
+            out["deadline_misses"] = int(st["deadline_misses"])
     return out

@@ -738,7 +738,7 @@ def closed_loop_arrays(run: TrackRun) -> dict[str, np.ndarray]:
 
 
 def _labels(controller: str, plant: str, settings: TrackSettings | None = None) -> dict:
-    names = {"lqr": "TV-LQR", "lqr-plain": "TV-LQR (plain)", "mpc": "MPC (OSQP)"}
+    names = {"lqr": "TV-LQR", "lqr-plain": "TV-LQR (plain)", "mpc": "MPC"}
     labels = {
         "controller": names.get(controller, controller),
         "plant": "MuJoCo" if plant == "mujoco" else "Euler model",
@@ -869,7 +869,7 @@ def write_track_plots(out: pathlib.Path, run: TrackRun) -> dict[str, pathlib.Pat
     bounds = (None, None)
     if st.controller == "mpc" and getattr(st.mpc, "bounds", "report") == "report":
         bounds = (st.mpc.u_min, st.mpc.u_max)
-    return {
+    files = {
         "tracking_plot": plots.plot_tracking(
             out / "tracking.png",
             cl.t,
@@ -899,3 +899,13 @@ def write_track_plots(out: pathlib.Path, run: TrackRun) -> dict[str, pathlib.Pat
             + (" (with the MPC's bounds)" if bounds[0] is not None else ""),
         ),
     }
+    if "qp_time_ms" in cl.controller_stats:  # MPC: QP time per step vs budget and period
+        from quadmj.mpc.plots import plot_solve_times
+
+        files["solve_times_plot"] = plot_solve_times(
+            out / "solve_times.png",
+            {f"MPC ({cl.controller_stats['qp']})": cl.controller_stats},
+            dt=run.task.dt,
+            title=f"Task {run.task.name}: {label}, QP time per step",
+        )
+    return files

@@ -282,3 +282,18 @@ def test_perturbed_starts_complete_in_mujoco(perturb, qp):
     lo = np.array([-0.1, -0.1, -0.5, -0.5])
     hi = np.array([2.1, 1.1, 0.5, 0.5])
     assert np.max(np.maximum(lo - cl.x[:, :4], cl.x[:, :4] - hi)) <= 1e-3
+
+
+def test_solve_time_plot_is_written(design, tmp_path):
+    from quadmj.mpc.plots import plot_solve_times
+
+    d, res = design
+    runs = {}
+    for qp in ("daqp", "osqp"):
+        mpc = MPCController(d, MPCSettings(qp=qp))
+        run_closed_loop(ModelPlant(dt=0.01), mpc, x0=res.x[0], x_opt=res.x, u_opt=res.u, steps=40)
+        runs[qp] = mpc.stats
+    path = plot_solve_times(tmp_path / "solve_times.png", runs, dt=d.dt)
+    assert path.stat().st_size > 10_000
+    with pytest.raises(InputError, match="no MPC timing"):
+        plot_solve_times(tmp_path / "x.png", {"lqr": {}}, dt=d.dt)

@@ -41,8 +41,9 @@ class MPCStats(Mapping):
     wall clock), call_time_ms (the whole controller call), iterations, status (the
     solver's words), slack_max (NaN where not solved). Counts: failures [(step,
     status)], fallbacks (steps that did not apply a fresh plan), budget_overruns (QPs
-    over budget_ms), deadline_misses (calls over period_ms). clipped: the largest input
-    bound excess projected away [N]. qp: the back end."""
+    over budget_ms), deadline_misses (calls over period_ms). clipped (= max_limit_excess,
+    the name ``quadmj.verdict`` reads): the largest input bound excess the controller
+    asked before projecting it away [N]. qp: the back end."""
 
     qp: str
     budget_ms: float
@@ -58,6 +59,7 @@ class MPCStats(Mapping):
     budget_overruns: int = 0
     deadline_misses: int = 0
     clipped: float = 0.0
+    max_limit_excess: float = 0.0
 
     def __getitem__(self, key: str):
         if key not in self._names():
@@ -103,8 +105,9 @@ class MPCController:
         self.name = "mpc"
         self.budget_ms = s.budget_for(design.dt)
         self.backend = make_backend(self.problem, time_limit_ms=self.budget_ms)
-        self.backend.update(0, np.zeros(design.ne))  # warm-up: compiled kernels, first setup
-        self.backend.solve()
+        for t in range(min(2, self.problem.last + 1)):  # warm-up: compiled kernels, setup
+            self.backend.update(t, np.zeros(design.ne))
+            self.backend.solve()
         self.reset()
 
     def reset(self) -> None:
@@ -156,7 +159,7 @@ class MPCController:
                 self._plan = None
                 u = d.u_ref[k] + d.K[k] @ e0
         u, excess = self.problem.saturate(u)
-        st.clipped = max(st.clipped, excess)
+        st.clipped = st.max_limit_excess = max(st.clipped, excess)
         if d.integral:
             self.z = d.integrate(t, x, self.z)
         call_ms = 1e3 * (time.perf_counter() - t0)

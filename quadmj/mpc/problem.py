@@ -18,21 +18,20 @@ from __future__ import annotations
 import numpy as np
 
 from quadmj.model import NU, NX
+from quadmj.rotors import ROTOR_MATRIX
 from quadmj.tracking import TrackingDesign
 
 from .settings import MPCSettings
 
 __all__ = ["ROTOR_MATRIX", "MPCProblem", "rotor_limit"]
 
-ROTOR_MATRIX = np.array([[0.5, -0.5], [0.5, 0.5]])  # f = [Fl, Fr] = T [Fs, Fd]
 _ROTOR_INV = np.linalg.inv(ROTOR_MATRIX)
 
 
 def rotor_limit(params) -> float:
-    """The per-rotor thrust limit of ``params`` [N]: ``Params.rotor_max`` where it exists,
-    else (M + m) g (thrust-to-weight ratio 2)."""
-    value = getattr(params, "rotor_max", None)
-    return float(value) if value is not None else float((params.M + params.m) * params.g)
+    """The per-rotor thrust limit of ``params`` [N] (``Params.rotor_max``: F_max, by
+    default (M + m) g, a thrust-to-weight ratio of 2)."""
+    return float(params.rotor_max)
 
 
 class MPCProblem:
