@@ -28,7 +28,11 @@ TIGHT = OSQPSettings(
     eps_abs=1e-10, eps_rel=1e-10, max_iter=200_000, polishing=True, polish_refine_iter=20
 )
 NO_BUDGET = dict(budget_ms=np.inf)  # results must not depend on the machine's load
-SOLVERS = {"daqp": dict(qp="daqp"), "osqp": dict(qp="osqp", osqp=TIGHT)}
+SOLVERS = {
+    "daqp": dict(qp="daqp"),
+    "daqp-always": dict(qp="daqp", daqp=DAQPSettings(unconstrained_check=False)),
+    "osqp": dict(qp="osqp", osqp=TIGHT),
+}
 WIDE = dict(
     bounds="report",
     u_min=(-1e3, -1e3),
@@ -57,6 +61,8 @@ def test_unconstrained_mpc_equals_lqr(design, rng, qp):
         x = res.x[t] + 0.05 * rng.normal(size=8)
         mpc.reset(), lqr.reset()
         np.testing.assert_allclose(mpc(t, x), lqr(t, x), rtol=0, atol=1e-8)
+        shortcut = mpc.stats.status[-1] == "solved (unconstrained optimum feasible)"
+        assert shortcut == (qp == "daqp")  # else DAQP (or OSQP) itself solved it
 
 
 @pytest.mark.parametrize("qp", SOLVERS)
@@ -153,7 +159,7 @@ def test_input_bounds_are_exact_and_state_bounds_soft(design):
     assert np.max(np.abs(cl.u[:, 1])) == pytest.approx(0.5)  # the Fd bound is active
 
 
-@pytest.mark.parametrize("qp", SOLVERS)
+@pytest.mark.parametrize("qp", ["daqp", "osqp"])
 def test_applied_input_respects_the_rotor_limits(design, qp):
     d, res = design
     mpc = MPCController(d, MPCSettings(qp=qp))

@@ -10,16 +10,20 @@ w s + s^2 / (2 rho_s); DAQP measures a row's slack after normalizing the row, so
 row is normalized here (norm n) and given w = rho n, rho_s = 1 / (rho2 n^2): the same
 exact L1 penalty rho s + rho2 s^2 / 2 on the slack s in state units as the sparse QP.
 
-Each step: the structured condensing recursion (t -> t+1), DAQP's ``update`` of H, f,
-the rows and their bounds, and a solve from the previous working set (DAQP keeps it
-across updates). Exit flags 1 (optimal) and 2 (optimal with soft constraints relaxed)
-are solutions; anything else is a failure reported by its name.
+Each step: the structured condensing recursion (t -> t+1); with unconstrained_check
+(default, tracking weights), the LQR law rolled out over the horizon, which is the QP's
+unconstrained optimum: if it meets every bound (zero slack) it is the solution and
+DAQP is not called; else DAQP's ``update`` of H, f, the rows and their bounds, and a
+solve from the previous working set (DAQP keeps it across updates). Exit flags 1
+(optimal) and 2 (optimal with soft constraints relaxed) are solutions; anything else is a
+failure reported by its name.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 
 from .backend import QPSolution
@@ -31,6 +35,7 @@ __all__ = ["DAQPBackend", "Layout"]
 SOFT = 8  # DAQP's sense flag of a soft constraint
 EXIT_FLAGS = {
     1: "solved",
+    3: "solved (unconstrained optimum feasible)",
     2: "solved (soft bounds relaxed)",
     -1: "infeasible",
     -2: "cycling",
@@ -95,26 +100,50 @@ class DAQPBackend:
         self.condenser = Condenser(p.A, p.B, p.S_inv, p.Q, p.R, p.terminal, p.bounded, p.N)
         self.layout = Layout(p.N, p.nu, _structural_rows(p))
         self.time_limit_ms = time_limit_ms
-        self.reset()
-
-    def reset(self) -> None:
-        import daqp
-
+        self._check = self.settings.unconstrained_check and p.settings.weights == "tracking"
+        self._K = np.ascontiguousarray(p.design.K)
+        self._bounded = np.ascontiguousarray(p.bounded)
+        self._du = np.zeros((p.N, p.nu))
+        self._eb = np.zeros((p.N, p.nb))
+        self._free = None
         L = self.layout
-        self._model = daqp.Model()
-        self._ready = False
         self._sense = np.zeros(L.soft.stop, dtype=np.int32)
         self._sense[L.soft] = SOFT
         self._lo = np.zeros(L.soft.stop)
         self._hi = np.zeros(L.soft.stop)
         self._rq = np.ones(L.soft.stop)  # reciprocal quadratic soft weights
         self._w = np.zeros(L.soft.stop)  # linear soft weights
-        self.condenser.t = None
+        self._model = None
+        self.condenser.at(0)
+        self._update_daqp(0, np.zeros(p.ne))  # DAQP's setup, once
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the working set: the next DAQP solve starts from an empty one."""
+        self._cold = True
 
     def update(self, t: int, e0: np.ndarray) -> None:
+        p, N = self.problem, self.problem.N
+        self.condenser.at(t)
+        self._t = t
+        self._free = None
+        if self._check:
+            du, e_b = self._du, self._eb
+            _lqr_plan(p.A, p.B, self._K, t, e0, self._bounded, du, e_b)
+            v = du @ p.S.T
+            if (
+                np.all(v >= p.v_lo[t : t + N])
+                and np.all(v <= p.v_hi[t : t + N])
+                and np.all(e_b >= p.dx_lo[t + 1 : t + N + 1])
+                and np.all(e_b <= p.dx_hi[t + 1 : t + N + 1])
+            ):
+                self._free = du.copy()
+                return
+        self._update_daqp(t, e0)
+
+    def _update_daqp(self, t: int, e0: np.ndarray) -> None:
         p, L, c = self.problem, self.layout, self.condenser
         N, nb = p.N, p.nb
-        c.at(t)
         f, ebar_b = c.linear_terms(e0)
         G = c.Gam[:, p.bounded, :].reshape(N * nb, L.nv)[L.rows]
         norms = np.sqrt(np.einsum("ij,ij->i", G, G))
@@ -128,26 +157,30 @@ class DAQPBackend:
         hi[L.soft] = (p.dx_hi[t + 1 : t + N + 1].ravel() - self._offset)[L.rows] / norms
         self._rq[L.soft] = 1.0 / (p.rho2 * norms**2) if p.rho2 > 0 else 1e30
         self._w[L.soft] = p.rho * norms
-        self._t = t
         H = c.H.copy()
         self._keep = (H, f, G)  # the arrays DAQP was given stay alive until the next update
-        if not self._ready or not self.settings.warm_start:
-            if self._ready:
-                import daqp
+        if self._model is None:
+            import daqp
 
-                self._model = daqp.Model()
+            self._model = daqp.Model()
             self._model.setup(H, f, G, hi, lo, self._sense)
             settings = self.settings.as_dict()
             if self.time_limit_ms is not None and np.isfinite(self.time_limit_ms):
                 settings["time_limit"] = 1e-3 * self.time_limit_ms
             self._model.settings = settings
-            self._ready = True
         else:
-            self._model.update(H=H, f=f, A=G, bupper=hi, blower=lo)
+            rows = G if len(L.rows) else None  # (DAQP's update rejects an empty A)
+            if self._cold or not self.settings.warm_start:  # an empty working set
+                self._model.update(H=H, f=f, A=rows, bupper=hi, blower=lo, sense=self._sense)
+            else:  # DAQP keeps the previous working set
+                self._model.update(H=H, f=f, A=rows, bupper=hi, blower=lo)
+        self._cold = False
         self._model.soft_weights(rho_l=self._rq, rho_u=self._rq, w_l=self._w, w_u=self._w)
 
     def solve(self) -> QPSolution:
         p, L = self.problem, self.layout
+        if self._free is not None:
+            return QPSolution(True, EXIT_FLAGS[3], self._free, 0.0, 0, 0.0)
         V, _, flag, info = self._model.solve()
         ok = flag in (1, 2) and bool(np.all(np.isfinite(V)))
         if ok:
@@ -169,3 +202,31 @@ class DAQPBackend:
             iterations=int(info["iterations"]),
             solve_time_ms=1e3 * float(info["solve_time"]),
         )
+
+
+@numba.njit(cache=True)
+def _lqr_plan(A, B, K, t, e0, bounded, du, e_b):  # pragma: no cover - compiled
+    """The LQR law rolled out from e0 at step t: du [N, nu], the bounded states of
+    e_1..e_N [N, nb] (in place)."""
+    N, nu = du.shape
+    ne = e0.shape[0]
+    e = e0.copy()
+    nxt = np.empty(ne)
+    for k in range(N):
+        Kk, Ak, Bk = K[t + k], A[t + k], B[t + k]
+        for i in range(nu):
+            acc = 0.0
+            for j in range(ne):
+                acc += Kk[i, j] * e[j]
+            du[k, i] = acc
+        for i in range(ne):
+            acc = 0.0
+            for j in range(ne):
+                acc += Ak[i, j] * e[j]
+            for j in range(nu):
+                acc += Bk[i, j] * du[k, j]
+            nxt[i] = acc
+        for i in range(ne):
+            e[i] = nxt[i]
+        for b in range(bounded.shape[0]):
+            e_b[k, b] = e[bounded[b]]

@@ -48,12 +48,18 @@ class OSQPSettings:
 @dataclasses.dataclass(frozen=True)
 class DAQPSettings:
     """DAQP options (see DAQP's parameters page). iter_limit bounds the active-set
-    changes per solve; primal_tol is DAQP's default; the time limit is the MPC budget."""
+    changes per solve; primal_tol is DAQP's default; the time limit is the MPC budget.
+    warm_start: keep DAQP's working set from step to step (else a new setup each step).
+    unconstrained_check (weights="tracking" only): first roll the LQR law out over the
+    horizon; that plan is the unconstrained optimum of the QP (its terminal weight is the
+    LQR cost-to-go), so where it satisfies every bound with zero slack it is the QP's
+    solution and DAQP is not called."""
 
     iter_limit: int = 1000
     primal_tol: float = 1e-6
     dual_tol: float = 1e-12
     warm_start: bool = True
+    unconstrained_check: bool = True
 
     def as_dict(self) -> dict:
         return {
