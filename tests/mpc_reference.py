@@ -10,8 +10,9 @@ import scipy.sparse as sp
 T_ROTOR = np.array([[0.5, -0.5], [0.5, 0.5]])
 
 
-def reference_plan(design, settings, t, e0, *, rotor_max=None):
-    """The optimal du [N, 2] and slacks [N, nb] of the MPC QP at step t, error e0."""
+def reference_plan(design, settings, t, e0, *, rotor_max=None, strict=True):
+    """The optimal du [N, 2] and slacks [N, nb] of the MPC QP at step t, error e0
+    (strict=False: None where OSQP's polish did not succeed, instead of failing)."""
     import osqp
 
     d, s = design, settings
@@ -95,6 +96,8 @@ def reference_plan(design, settings, t, e0, *, rotor_max=None):
         verbose=False,
     )
     res = solver.solve(raise_error=False)
+    if not strict and not (res.info.status == "solved" and res.info.status_polish == 1):
+        return None
     assert res.info.status == "solved" and res.info.status_polish == 1, res.info.status
     du = res.x[N * ne : N * (ne + nu)].reshape(N, nu)
     slack = res.x[N * (ne + nu) :].reshape(N, nb)

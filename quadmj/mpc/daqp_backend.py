@@ -30,7 +30,7 @@ from .backend import QPSolution
 from .condense import Condenser
 from .problem import MPCProblem
 
-__all__ = ["DAQPBackend", "Layout"]
+__all__ = ["CondensedQP", "DAQPBackend", "Layout"]
 
 SOFT = 8  # DAQP's sense flag of a soft constraint
 EXIT_FLAGS = {
@@ -70,6 +70,27 @@ class Layout:
     @property
     def soft(self) -> slice:
         return slice(self.nv, self.nv + len(self.rows))
+
+
+@dataclasses.dataclass(frozen=True)
+class CondensedQP:
+    """The condensed QP of one step, explicitly (for other solvers and benchmarks):
+
+      min 1/2 V' H V + f' V + rho 1's + 1/2 rho2 |s|^2
+      s.t. v_lo <= V <= v_hi,  lo - s <= G V <= hi + s,  s >= 0
+
+    H [2N, 2N], f [2N], v_lo, v_hi [2N], G [m, 2N] (the kept soft rows, in state units),
+    lo, hi [m]; du_k = S^-1 v_k."""
+
+    H: np.ndarray
+    f: np.ndarray
+    v_lo: np.ndarray
+    v_hi: np.ndarray
+    G: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    rho: float
+    rho2: float
 
 
 def _structural_rows(problem: MPCProblem) -> np.ndarray:
@@ -140,6 +161,26 @@ class DAQPBackend:
                 self._free = du.copy()
                 return
         self._update_daqp(t, e0)
+
+    def condensed_qp(self, t: int, e0: np.ndarray) -> CondensedQP:
+        """The condensed QP of step t for the error e0 (moves the condensing to step t)."""
+        p, L, c = self.problem, self.layout, self.condenser
+        N, nb = p.N, p.nb
+        c.at(t)
+        f, ebar_b = c.linear_terms(e0)
+        G = c.Gam[:, p.bounded, :].reshape(N * nb, L.nv)[L.rows]
+        off = ebar_b.ravel()
+        return CondensedQP(
+            H=c.H.copy(),
+            f=f,
+            v_lo=p.v_lo[t : t + N].ravel().copy(),
+            v_hi=p.v_hi[t : t + N].ravel().copy(),
+            G=G,
+            lo=(p.dx_lo[t + 1 : t + N + 1].ravel() - off)[L.rows],
+            hi=(p.dx_hi[t + 1 : t + N + 1].ravel() - off)[L.rows],
+            rho=p.rho,
+            rho2=p.rho2,
+        )
 
     def _update_daqp(self, t: int, e0: np.ndarray) -> None:
         p, L, c = self.problem, self.layout, self.condenser
