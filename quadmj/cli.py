@@ -123,6 +123,7 @@ def _track_settings(args: argparse.Namespace):
         qp=args.qp,
         bounds=args.mpc_bounds,
         budget_ms=args.qp_budget,
+        relinearize=args.relinearize,
     )
     ics = () if args.no_ics else (tuple(args.ic) if args.ic else DEFAULT_ICS)
     return TrackSettings(
@@ -265,12 +266,15 @@ def _print_track_table(run, summary: dict) -> None:
         ),
     ]
     if "solve_time_ms" in m:
-        s_ = m["solve_time_ms"]
+        s_ = m.get("qp_time_ms", m["solve_time_ms"])  # update + solve on the wall clock
         rows.append(
             (
-                f"MPC solve ({run.settings.mpc.qp})",
-                f"p50 {s_['p50']:.3f} ms, p99 {s_['p99']:.3f} ms, max {s_['max']:.2f} ms; "
-                f"{v.qp_failures} failed QPs, {v.deadline_misses} deadline misses",
+                f"MPC QP ({run.settings.mpc.qp})",
+                f"p50 {s_['p50']:.3f} ms, p99 {s_['p99']:.3f} ms, max {s_['max']:.2f} ms "
+                f"(update + solve; the solver's own p50 {m['solve_time_ms']['p50']:.3f} ms); "
+                f"{v.qp_failures} failed QPs, {m.get('budget_overruns', 0)} over the "
+                f"{m.get('budget_ms', float('nan')):g} ms budget, "
+                f"{v.deadline_misses} deadline misses",
             )
         )
     opt_limits = summary["optimum_rotor_limits"]
@@ -567,6 +571,12 @@ def _build_parser() -> argparse.ArgumentParser:
         default="rotor",
         help="MPC input bounds: each rotor in [0, F_max] (default) or the report's "
         "|Fs| <= 10, |Fd| <= 0.5",
+    )
+    p.add_argument(
+        "--relinearize",
+        action="store_true",
+        help="MPC (DAQP): linearize about the previous predicted trajectory at every step "
+        "(real-time iteration) instead of the optimal one",
     )
     p.add_argument(
         "--qp-budget",

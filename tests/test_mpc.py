@@ -303,3 +303,31 @@ def test_solve_time_plot_is_written(design, tmp_path):
     assert path.stat().st_size > 10_000
     with pytest.raises(InputError, match="no MPC timing"):
         plot_solve_times(tmp_path / "x.png", {"lqr": {}}, dt=d.dt)
+
+
+def test_rti_on_the_optimal_trajectory_is_the_standard_qp(design):
+    """Without a previous plan the RTI point is the optimal trajectory: the same QP."""
+    d, res = design
+    std = MPCController(d, MPCSettings(**NO_BUDGET))
+    rti = MPCController(d, MPCSettings(relinearize=True, **NO_BUDGET))
+    t = 60
+    e0 = d.error(t, res.x[t] + HARD_START, np.zeros(2))
+    a, _ = std.solve_qp(t, e0)
+    b, _ = rti.solve_qp(t, e0)
+    assert a.ok and b.ok
+    np.testing.assert_allclose(b.du, a.du, rtol=0, atol=1e-9)
+    # the next step linearizes about this plan, shifted by one stage
+    eb, dub = rti.backend.linearization(t + 1)
+    np.testing.assert_allclose(dub[:-1], b.du[1:], rtol=0, atol=1e-12)
+    assert np.abs(eb).max() > 0.01
+
+
+def test_rti_closed_loop_respects_the_rotor_limits(design):
+    d, res = design
+    mpc = MPCController(d, MPCSettings(relinearize=True, **NO_BUDGET))
+    x0 = res.x[0] + np.r_[0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # |alpha0| = 1 rad
+    cl = run_closed_loop(ModelPlant(dt=0.01), mpc, x0=x0, x_opt=res.x, u_opt=res.u, steps=150)
+    f = cl.u @ T_ROTOR.T
+    assert cl.status == "ok" and mpc.stats.failures == []
+    assert f.min() >= -1e-12 and f.max() <= mpc.rotor_max + 1e-12
+    assert abs(cl.x[-1, 2] - cl.x_opt[-1, 2]) < 0.3  # the load swings back

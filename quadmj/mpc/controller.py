@@ -80,6 +80,10 @@ class MPCStats(Mapping):
 def make_backend(problem: MPCProblem, *, time_limit_ms: float | None = None) -> QPBackend:
     """The QP back end named by ``problem.settings.qp``."""
     qp = problem.settings.qp
+    if problem.settings.relinearize:
+        from .rti import RTIBackend
+
+        return RTIBackend(problem, time_limit_ms=time_limit_ms)
     if qp == "daqp":
         from .daqp_backend import DAQPBackend
 

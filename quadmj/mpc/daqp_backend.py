@@ -183,10 +183,16 @@ class DAQPBackend:
         )
 
     def _update_daqp(self, t: int, e0: np.ndarray) -> None:
-        p, L, c = self.problem, self.layout, self.condenser
+        f, ebar_b = self.condenser.linear_terms(e0)
+        self._load(t, self.condenser.H, self.condenser.Gam, f, ebar_b)
+
+    def _load(self, t: int, H: np.ndarray, Gam: np.ndarray, f: np.ndarray, ebar_b) -> None:
+        """Give DAQP the condensed QP of step t: H, Gam [N, n_e, 2N], f, and the free
+        response of the bounded states ebar_b [N, nb]."""
+        p, L = self.problem, self.layout
         N, nb = p.N, p.nb
-        f, ebar_b = c.linear_terms(e0)
-        G = c.Gam[:, p.bounded, :].reshape(N * nb, L.nv)[L.rows]
+        self._Gam = Gam
+        G = Gam[:, p.bounded, :].reshape(N * nb, L.nv)[L.rows]
         norms = np.sqrt(np.einsum("ij,ij->i", G, G))
         norms = np.where(norms > 1e-12, norms, 1.0)
         G /= norms[:, None]
@@ -198,7 +204,7 @@ class DAQPBackend:
         hi[L.soft] = (p.dx_hi[t + 1 : t + N + 1].ravel() - self._offset)[L.rows] / norms
         self._rq[L.soft] = 1.0 / (p.rho2 * norms**2) if p.rho2 > 0 else 1e30
         self._w[L.soft] = p.rho * norms
-        H = c.H.copy()
+        H = H.copy()
         self._keep = (H, f, G)  # the arrays DAQP was given stay alive until the next update
         if self._model is None:
             import daqp
@@ -226,7 +232,7 @@ class DAQPBackend:
         ok = flag in (1, 2) and bool(np.all(np.isfinite(V)))
         if ok:
             du = V.reshape(p.N, p.nu) @ p.S_inv.T
-            pred = self.condenser.Gam[:, p.bounded, :].reshape(p.N * p.nb, L.nv) @ V
+            pred = self._Gam[:, p.bounded, :].reshape(p.N * p.nb, L.nv) @ V
             pred += self._offset
             t = self._t
             lo = p.dx_lo[t + 1 : t + p.N + 1].ravel()

@@ -83,7 +83,8 @@ class MPCSettings:
     inputs and slacks, ADMM). budget_ms: the time a QP may take per step (update and
     solve, wall clock) [ms]; None -> half the control period; inf -> no budget. A QP that
     fails or overruns its budget is not used: the step applies the previous plan,
-    shifted (``quadmj.mpc.controller``).
+    shifted (``quadmj.mpc.controller``). relinearize (DAQP only): linearize about the
+    previous predicted trajectory instead of the optimal one (``quadmj.mpc.rti``).
 
     OSQP only: soft_row_scale multiplies the soft-bound rows (a per-row conditioning that
     OSQP's scaling does not find; it cuts the iterations where those bounds are active
@@ -102,6 +103,7 @@ class MPCSettings:
     rho2: float = 10.0
     qp: str = "daqp"
     budget_ms: float | None = None
+    relinearize: bool = False
     soft_row_scale: float = 100.0
     shift_warm_start: bool = False
     osqp: OSQPSettings = dataclasses.field(default_factory=OSQPSettings)
@@ -136,6 +138,8 @@ class MPCSettings:
             raise InputError("rho must be > 0 and rho2 >= 0")
         if self.qp not in QP_SOLVERS:
             raise InputError(f"qp must be one of {QP_SOLVERS}, got {self.qp!r}")
+        if self.relinearize and self.qp != "daqp":
+            raise InputError("relinearize needs qp='daqp'")
         if self.budget_ms is not None:
             if not (
                 isinstance(self.budget_ms, (int, float, np.floating))
