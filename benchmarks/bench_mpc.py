@@ -17,6 +17,7 @@ Tables (task 2, 30 s, MuJoCo with rotor limits, default MPC settings but the bac
    tight reference of the tests (OSQP, eps 1e-11, polished).
 3. The condensing: the recursion per step vs a rebuild vs precomputing every step.
 4. The 30 s closed loop wall time (median and spread of repeats) and where it goes.
+5. The re-linearized (RTI) MPC against the standard one from hard starts.
 
 The machine is shared (2 cores, several engineers): every timing is a median of repeats
 with its spread (min-max over repeats), and tails include preemption by other processes.
@@ -71,17 +72,18 @@ def envelope_table(task, which: str) -> None:
         cases = [c for c in cases if c[0] in SHORT]
     print("\n## 1. Per scenario: QP time per step [ms] p50 / p99 / max (task 2, MuJoCo)\n")
     print(
-        "| scenario | qp | QP step (update + solve) | solver's own | call | deadline misses "
-        "| budget overruns | failures | verdict | loop [s] |"
+        "| scenario | qp | QP step (update + solve) | same, CPU time | solver's own | call "
+        "| deadline misses | budget overruns | failures | verdict | loop [s] |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, kw in BACKENDS.items():
         prepared = prepare(task, TrackSettings(controller="mpc", ics=(), mpc=MPCSettings(**kw)))
         for label, scenario in cases:
             r = simulate(prepared, scenario)
             st, cl = r.closed_loop.controller_stats, r.closed_loop
             print(
-                f"| {label} | {name} | {pct(st['qp_time_ms'])} | {pct(st['solve_time_ms'])} | "
+                f"| {label} | {name} | {pct(st['qp_time_ms'])} | {pct(st['qp_cpu_ms'])} | "
+                f"{pct(st['solve_time_ms'])} | "
                 f"{pct(st['call_time_ms'])} | {st['deadline_misses']} | "
                 f"{st['budget_overruns']} | {len(st['failures'])} | {r.verdict.verdict} | "
                 f"{cl.wall_time_s:.2f} |",
@@ -277,8 +279,11 @@ def same_qps_table(task, scenario_label: str, cvxpy_steps: int, tight_every: int
         f"\n## 2. The same {len(qps)} QPs (the DAQP closed loop from {scenario_label}), "
         "time per QP [ms] p50 / p99 / max\n"
     )
-    print("| solver | wall (update + solve) | solver's own | failed | max du error vs tight QP |")
-    print("|---|---|---|---|---|")
+    print(
+        "| solver | wall (update + solve) | same, CPU time | solver's own | failed "
+        "| max du error vs tight QP |"
+    )
+    print("|---|---|---|---|---|---|")
     refs = {}
     for t, e0 in qps[::tight_every]:
         k = min(t, problem.last)
@@ -288,13 +293,17 @@ def same_qps_table(task, scenario_label: str, cvxpy_steps: int, tight_every: int
 
     def row(name, sols):
         walls = [s[1] for s in sols.values()]
+        cpus = [s[5] for s in sols.values()]
         owns = [s[2] for s in sols.values()]
         bad = sum(1 for s in sols.values() if not s[4])
         err = max(
             (float(np.max(np.abs(sols[t][0] - refs[t]))) for t in refs if t in sols and sols[t][4]),
             default=float("nan"),
         )
-        print(f"| {name} | {pct(walls)} | {pct(owns)} | {bad} | {err:.1e} |", flush=True)
+        print(
+            f"| {name} | {pct(walls)} | {pct(cpus)} | {pct(owns)} | {bad} | {err:.1e} |",
+            flush=True,
+        )
 
     for name, kw in (
         ("DAQP, condensed (our back end, default)", dict(qp="daqp")),
@@ -308,7 +317,7 @@ def same_qps_table(task, scenario_label: str, cvxpy_steps: int, tight_every: int
         sols = {}
         for t, e0 in qps:
             sol, wall = ctrl.solve_qp(t, e0)
-            sols[t] = (sol.du, wall, sol.solve_time_ms, sol.status, sol.ok)
+            sols[t] = (sol.du, wall, sol.solve_time_ms, sol.status, sol.ok, ctrl.last_qp_cpu_ms)
         row(name, sols)
     print(f"\n(accuracy over {len(refs)} reference QPs whose polish succeeded)\n")
     gen = DAQPBackend(problem)
@@ -317,18 +326,22 @@ def same_qps_table(task, scenario_label: str, cvxpy_steps: int, tight_every: int
     for solver in (OSQPCondensed(), ProxQP(), PIQP()):
         sols = {}
         for t, q in cqps:
+            c0 = time.thread_time()
             V, wall, own, status = solver.solve(q)
+            cpu = 1e3 * (time.thread_time() - c0)
             ok = V is not None and np.all(np.isfinite(V)) and "solved" in status.lower()
             du = V.reshape(-1, 2) @ S_inv.T if ok else None
-            sols[t] = (du, wall, own, status, ok)
+            sols[t] = (du, wall, own, status, ok, cpu)
         row(solver.name, sols)
     cv = CvxpyOSQP(problem)
     sols = {}
     t0 = time.perf_counter()
     for t, e0 in qps[:cvxpy_steps]:
         k = min(t, problem.last)
+        c0 = time.thread_time()
         du, wall, own, status = cv.solve(k, e0)
-        sols[t] = (du, wall, own, status, status.startswith("optimal"))
+        cpu = 1e3 * (time.thread_time() - c0)
+        sols[t] = (du, wall, own, status, status.startswith("optimal"), cpu)
     first = sols[qps[0][0]][1]
     rest = {t: s for t, s in sols.items() if t != qps[0][0]}
     row(f"{cv.name}, first {cvxpy_steps} QPs (first solve {first:.0f} ms excluded)", rest)
@@ -411,6 +424,34 @@ def closed_loop_table(task, repeats: int) -> None:
         print(f"| {name} | {med(walls)} | {calls_txt} | {qp_txt} | {med(rest)} |", flush=True)
 
 
+# -- 5. RTI ------------------------------------------------------------------------------
+RTI_CASES = ("nominal", "alpha0=+1", "alpha0=-1", "vx0=+1.5", "alpha-1,theta+0.4,vx-1.5,vy+1.5")
+
+
+def rti_table(task) -> None:
+    cases = dict(plant_corners() + offset_corners())
+    print("\n## 5. Re-linearized (RTI) vs standard MPC, DAQP, no budget (each QP used)\n")
+    print(
+        "| start | MPC | verdict | max error [mm] | max error after 5 s [mm] | "
+        "QP step p50 / p99 / max [ms] |"
+    )
+    print("|---|---|---|---|---|---|")
+    for rl in (False, True):
+        mpc = MPCSettings(relinearize=rl, budget_ms=np.inf)
+        prepared = prepare(task, TrackSettings(controller="mpc", ics=(), mpc=mpc))
+        for label in RTI_CASES:
+            r = simulate(prepared, cases[label])
+            cl, st = r.closed_loop, r.closed_loop.controller_stats
+            pos = np.hypot(cl.error[:, 0], cl.error[:, 1])
+            late = pos[cl.t >= 5.0]
+            late_txt = f"{1e3 * late.max():.2f}" if late.size else "-"
+            print(
+                f"| {label} | {'RTI' if rl else 'standard'} | {r.verdict.verdict} | "
+                f"{1e3 * pos.max():.0f} | {late_txt} | {pct(st['qp_time_ms'])} |",
+                flush=True,
+            )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--envelope", choices=("short", "full", "none"), default="short")
@@ -418,10 +459,12 @@ def main() -> None:
     ap.add_argument("--cvxpy-steps", type=int, default=300)
     ap.add_argument("--tight-every", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--only", choices=("envelope", "same", "condense", "loop"), action="append")
+    ap.add_argument(
+        "--only", choices=("envelope", "same", "condense", "loop", "rti"), action="append"
+    )
     args = ap.parse_args()
     task = get_task("2")
-    only = set(args.only or ("envelope", "same", "condense", "loop"))
+    only = set(args.only or ("envelope", "same", "condense", "loop", "rti"))
     print(f"load average at start: {os.getloadavg()[0]:.2f} (2 cores)")
     if "envelope" in only and args.envelope != "none":
         envelope_table(task, args.envelope)
@@ -431,6 +474,8 @@ def main() -> None:
         condensing_table(task)
     if "loop" in only:
         closed_loop_table(task, args.repeats)
+    if "rti" in only:
+        rti_table(task)
     print(f"\nload average at the end: {os.getloadavg()[0]:.2f}")
 
 

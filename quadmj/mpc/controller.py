@@ -38,8 +38,10 @@ __all__ = ["MPCController", "MPCStats", "make_backend"]
 @dataclasses.dataclass
 class MPCStats(Mapping):
     """Per step [steps]: solve_time_ms (the solver's own), qp_time_ms (update + solve,
-    wall clock), call_time_ms (the whole controller call), iterations, status (the
-    solver's words), slack_max (NaN where not solved). Counts: failures [(step,
+    wall clock; what the budget is checked against), qp_cpu_ms (the same on this
+    thread's CPU clock: without the time other processes took the core), call_time_ms
+    (the whole controller call), iterations, status (the solver's words), slack_max
+    (NaN where not solved). Counts: failures [(step,
     status)], fallbacks (steps that did not apply a fresh plan), budget_overruns (QPs
     over budget_ms), deadline_misses (calls over period_ms). clipped (= max_limit_excess,
     the name ``quadmj.verdict`` reads): the largest input bound excess the controller
@@ -50,6 +52,7 @@ class MPCStats(Mapping):
     period_ms: float
     solve_time_ms: list = dataclasses.field(default_factory=list)
     qp_time_ms: list = dataclasses.field(default_factory=list)
+    qp_cpu_ms: list = dataclasses.field(default_factory=list)
     call_time_ms: list = dataclasses.field(default_factory=list)
     iterations: list = dataclasses.field(default_factory=list)
     status: list = dataclasses.field(default_factory=list)
@@ -128,12 +131,16 @@ class MPCController:
 
     def solve_qp(self, t: int, e0: np.ndarray) -> tuple[QPSolution, float]:
         """The QP of step t (clamped to the last full horizon) for the error e0: the
-        solution and the wall time of update + solve [ms]."""
+        solution and the wall time of update + solve [ms] (its thread CPU time, which
+        leaves out preemption by other processes, is in ``last_qp_cpu_ms``)."""
         k = min(t, self.problem.last)
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         self.backend.update(k, e0)
         sol = self.backend.solve()
-        return sol, 1e3 * (time.perf_counter() - t0)
+        wall = 1e3 * (time.perf_counter() - t0)
+        self.last_qp_cpu_ms = 1e3 * (time.thread_time() - c0)
+        return sol, wall
 
     def __call__(self, t: int, x: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()
@@ -143,6 +150,7 @@ class MPCController:
         sol, qp_ms = self.solve_qp(t, e0)
         st.solve_time_ms.append(sol.solve_time_ms)
         st.qp_time_ms.append(qp_ms)
+        st.qp_cpu_ms.append(self.last_qp_cpu_ms)
         st.iterations.append(sol.iterations)
         st.status.append(sol.status)
         st.slack_max.append(sol.slack_max)
