@@ -45,6 +45,18 @@ HARD_START = np.r_[0.05, -0.08, 0.6, 0.35, 0.8, -0.5, 2.0, 0.0]  # rotor and sof
 
 
 @pytest.fixture(scope="module")
+def report_design():
+    """As ``design``, with the report's Newton weights: with the default tracking weights
+    (position 1000-2000, integral 30000) the reference QP is so ill-conditioned that
+    OSQP's polish fails on degenerate active sets, so the reference could not certify
+    1e-6; those weights are covered by the LQR-equivalence tests."""
+    task = get_task("2", {"duration": 4.5})
+    _, res = solve_task(task)
+    d = design_tracking(res.x, res.u, weights=TrackingWeights.report(task), dt=task.dt, pad=20)
+    return d, res
+
+
+@pytest.fixture(scope="module")
 def design():
     task = get_task("2", {"duration": 4.5})  # 3 s: u* itself violates the rotor limits
     _, res = solve_task(task)
@@ -80,8 +92,8 @@ def test_mpc_with_inactive_rotor_bounds_equals_lqr(design, rng, qp):
 
 @pytest.mark.parametrize("qp", SOLVERS)
 @pytest.mark.parametrize("bounds", ["rotor", "report"])
-def test_constrained_steps_equal_a_tightly_solved_reference_qp(design, bounds, qp):
-    d, res = design
+def test_constrained_steps_equal_a_tightly_solved_reference_qp(report_design, bounds, qp):
+    d, res = report_design
     settings = MPCSettings(bounds=bounds, **SOLVERS[qp], **NO_BUDGET)
     mpc = MPCController(d, settings)
     rotor_max = rotor_limit(d.params)
