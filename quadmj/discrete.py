@@ -1,4 +1,4 @@
-"""Discrete-time models as the trajectory solvers see them.
+"""Discrete-time models as the trajectory solvers see them (``DiscreteModel``).
 
 A model x[t+1] = F(x[t], u[t]) offers, for a trajectory X: [T+1, n], U: [T, m]:
 
@@ -7,6 +7,7 @@ A model x[t+1] = F(x[t], u[t]) offers, for a trajectory X: [T+1, n], U: [T, m]:
   linearize(X, U)                  -> A [T, n, n], B [T, n, m]
   second_order(X, U, lam)          -> Hxx [T, n, n], Huu [T, m, m], Hux [T, m, n]
                                       = sum_i lam[t+1, i] d^2 F_i / d(x, u)^2 at stage t
+  structure                        the nonzeros of A - I and B (``lqr.Structure``), or None
 
 ``EulerQuadrotor`` is the report's model (explicit Euler of f, compiled kernels);
 ``LinearModel`` is an affine model F = A x + B u + c, used to test the solvers against
@@ -15,19 +16,51 @@ closed-form LQ answers.
 
 from __future__ import annotations
 
+from typing import Protocol, runtime_checkable
+
 import numba
 import numpy as np
 
+from quadmj import lqr
 from quadmj import model as qm
 from quadmj.errors import InputError
 from quadmj.params import Params
 
-__all__ = ["EulerQuadrotor", "LinearModel"]
+__all__ = ["DiscreteModel", "EulerQuadrotor", "LinearModel"]
+
+
+@runtime_checkable
+class DiscreteModel(Protocol):
+    """What the trajectory solvers need of a model x[t+1] = F(x[t], u[t]) (see the module
+    docstring for shapes). ``structure``: where A - I and B can be nonzero (None: unknown,
+    found from the data)."""
+
+    nx: int
+    nu: int
+    structure: lqr.Structure | None
+
+    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray: ...
+
+    def closed_loop(
+        self, X: np.ndarray, U: np.ndarray, K: np.ndarray, sigma: np.ndarray, gamma: float
+    ) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def linearize(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def second_order(
+        self, X: np.ndarray, U: np.ndarray, lam: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
 
 _jit = numba.njit(cache=True, nogil=True)
 
 
-@_jit
+@numba.njit(
+    "void(f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8, f8[::1], f8, f8[:, ::1], "
+    "f8[:, ::1])",
+    cache=True,
+    nogil=True,
+)
 def _quad_closed_loop_into(X, U, K, sigma, gamma, p, dt, Xn, Un):
     T, n, m = U.shape[0], X.shape[1], U.shape[1]
     for i in range(n):
@@ -61,6 +94,9 @@ class EulerQuadrotor:
 
     nx = qm.NX
     nu = qm.NU
+    structure = lqr.Structure.from_indices(
+        *zip(*qm.JACOBIAN_NONZEROS[0]), *zip(*qm.JACOBIAN_NONZEROS[1])
+    )
 
     def __init__(self, params: Params | None = None, *, dt: float) -> None:
         self.params = params or Params()
@@ -110,6 +146,7 @@ class LinearModel:
             raise InputError(f"A must be [n, n] and B [n, m], got {self.A.shape}, {self.B.shape}")
         self.c = np.zeros(n) if c is None else np.asarray(c, dtype=np.float64)
         self.nx, self.nu = n, self.B.shape[1]
+        self.structure = lqr.Structure.of(self.A[None], self.B[None])
         self.dt = float(dt)
 
     def rollout(self, x0, U):

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy import optimize
 
 from quadmj.errors import InputError
 from quadmj.model import INPUT_NAMES, NX, STATE_NAMES, continuous_jacobians, dynamics
@@ -105,6 +104,8 @@ def find_equilibrium(
         x, u = unpack(zf)
         Ac, Bc = continuous_jacobians(x, u, params=params)
         return np.hstack([Ac, Bc])[:, free]
+
+    from scipy import optimize  # imported here: hover() alone does not need it
 
     sol = optimize.least_squares(
         residual_fn, z0[free], jac=jacobian_fn, method="trf", xtol=1e-15, ftol=1e-15, gtol=1e-15

@@ -26,23 +26,79 @@ problem has no minimum).
 from __future__ import annotations
 
 import dataclasses
+import functools
+from typing import NamedTuple
 
 import numba
 import numpy as np
 
 from quadmj.errors import InputError
 
-__all__ = ["RiccatiResult", "riccati", "tvlqr"]
+__all__ = ["RiccatiResult", "Structure", "costates", "forward", "riccati", "tvlqr"]
 
-_jit = numba.njit(cache=True, nogil=True)
+# Compiled with explicit signatures (C-contiguous float64 arrays, int64 index arrays): they
+# load from numba's on-disk cache when this module is imported, not at the first solve.
+_jit = functools.partial(numba.njit, cache=True, nogil=True, error_model="numpy")
+_F1, _F2, _F3, _I1 = "f8[::1]", "f8[:, ::1]", "f8[:, :, ::1]", "i8[::1]"
+_STRUCT = f"{_I1}, {_I1}, {_I1}, {_I1}"
 
 
-@_jit
-def riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
-    """Backward affine Riccati pass (see the module docstring); writes K [T, m, n],
-    sigma [T, m], P [T+1, n, n], p [T+1, n]. Returns -1 on success, else the stage t at
-    which H = R + B' P B was not positive definite."""
-    T, n, m = B.shape[0], B.shape[1], B.shape[2]
+class Structure(NamedTuple):
+    """Where A = I + D and B may be nonzero, as index pairs: D[dk[e], dj[e]] and
+    B[bk[e], bj[e]] (int64 [nd] and [nb]); every other entry of D and B is exactly zero at
+    every stage. The kernels skip the rest: for the quadrotor, D has 12 nonzeros of 64
+    and B 4 of 16, which makes a Riccati step ~2.5x cheaper than the dense one."""
+
+    dk: np.ndarray
+    dj: np.ndarray
+    bk: np.ndarray
+    bj: np.ndarray
+
+    @classmethod
+    def of(cls, A, B) -> Structure:
+        """The nonzeros of D = A - I and of B at any stage (A: [T|1, n, n], B: [T|1, n, m])."""
+        A = np.asarray(A, dtype=np.float64)
+        B = np.asarray(B, dtype=np.float64)
+        n = A.shape[-1]
+        dk, dj = np.nonzero(np.any(A.reshape(-1, n, n) != np.eye(n), axis=0))
+        bk, bj = np.nonzero(np.any(B.reshape(-1, *B.shape[-2:]) != 0.0, axis=0))
+        return cls.from_indices(dk, dj, bk, bj)
+
+    @classmethod
+    def dense(cls, n: int, m: int) -> Structure:
+        """Every entry (no structure)."""
+        dk, dj = np.nonzero(np.ones((n, n), bool))
+        bk, bj = np.nonzero(np.ones((n, m), bool))
+        return cls.from_indices(dk, dj, bk, bj)
+
+    @classmethod
+    def from_indices(cls, dk, dj, bk, bj) -> Structure:
+        return cls(*(np.ascontiguousarray(a, dtype=np.int64) for a in (dk, dj, bk, bj)))
+
+    def covers(self, A, B) -> bool:
+        """Whether every nonzero of A - I and B lies in this structure."""
+        other = Structure.of(A, B)
+        mine_d = set(zip(self.dk.tolist(), self.dj.tolist()))
+        mine_b = set(zip(self.bk.tolist(), self.bj.tolist()))
+        return (
+            set(zip(other.dk.tolist(), other.dj.tolist())) <= mine_d
+            and set(zip(other.bk.tolist(), other.bj.tolist())) <= mine_b
+        )
+
+
+_RICCATI_SIG = (
+    f"i8({_F3}, {_F3}, {_STRUCT}, {_F3}, {_F3}, {_F3}, {_F2}, {_F2}, {_F2}, {_F1}, "
+    f"{_F3}, {_F2}, {_F3}, {_F2})"
+)
+
+
+@numba.njit(inline="always")
+def _riccati_pass(n, m, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p):
+    # The body of ``riccati_into``, inlined into each caller: with n and m constants
+    # (``riccati_into_8x2``) the compiler unrolls the small loops (2x faster).
+    T = B.shape[0]
+    nd, nb = dk.shape[0], bk.shape[0]
+    dv = np.empty(nd)
     PA = np.empty((n, n))
     PB = np.empty((n, m))
     H = np.empty((m, m))
@@ -60,34 +116,39 @@ def riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
         Qt = Q[t if Q.shape[0] > 1 else 0]
         Rt = R[t if R.shape[0] > 1 else 0]
         St = S[t if S.shape[0] > 1 else 0]
-        # PA = P+ A, PB = P+ B
+        for e in range(nd):
+            k, j = dk[e], dj[e]
+            dv[e] = At[k, j] - 1.0 if k == j else At[k, j]
+        # PA = P+ A = P+ + P+ D, PB = P+ B
         for i in range(n):
             for j in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += Pn[i, k] * At[k, j]
-                PA[i, j] = acc
+                PA[i, j] = Pn[i, j]
             for j in range(m):
-                acc = 0.0
-                for k in range(n):
-                    acc += Pn[i, k] * Bt[k, j]
-                PB[i, j] = acc
+                PB[i, j] = 0.0
+        for e in range(nd):
+            k, j, v = dk[e], dj[e], dv[e]
+            for i in range(n):
+                PA[i, j] += Pn[k, i] * v  # P+ symmetric: row access
+        for e in range(nb):
+            k, j = bk[e], bj[e]
+            v = Bt[k, j]
+            for i in range(n):
+                PB[i, j] += Pn[k, i] * v
         # H = R + B' P+ B, G = S + B' P+ A, h = r + B' p+
         for i in range(m):
             for j in range(m):
-                acc = Rt[i, j]
-                for k in range(n):
-                    acc += Bt[k, i] * PB[k, j]
-                H[i, j] = acc
+                H[i, j] = Rt[i, j]
             for j in range(n):
-                acc = St[i, j]
-                for k in range(n):
-                    acc += PB[k, i] * At[k, j]
-                G[i, j] = acc
-            acc = r[t, i]
-            for k in range(n):
-                acc += Bt[k, i] * pn[k]
-            h[i] = acc
+                G[i, j] = St[i, j]
+            h[i] = r[t, i]
+        for e in range(nb):
+            k, i = bk[e], bj[e]
+            v = Bt[k, i]
+            for j in range(m):
+                H[i, j] += v * PB[k, j]
+            for j in range(n):
+                G[i, j] += v * PA[k, j]
+            h[i] += v * pn[k]
         # Cholesky H = Lc Lc' (H symmetrized)
         for i in range(m):
             for j in range(i + 1):
@@ -121,31 +182,56 @@ def riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
             for j in range(n):
                 Kt[i, j] = -W[i, j]
             st[i] = -W[i, n]
-        # P = Q + A' P+ A + G' K ; p = q + A' p+ + G' sigma
+        # P = Q + A' P+ A + G' K with A' (P+ A) = PA + D' PA (upper triangle);
+        # p = q + A' p+ + G' sigma = q + p+ + D' p+ + G' sigma
         Pt, pt = P[t], p[t]
         for i in range(n):
             for j in range(i, n):
-                acc = Qt[i, j]
-                for k in range(n):
-                    acc += At[k, i] * PA[k, j]
+                acc = Qt[i, j] + PA[i, j]
                 for k in range(m):
                     acc += G[k, i] * Kt[k, j]
                 Pt[i, j] = acc
-            acc = q[t, i]
-            for k in range(n):
-                acc += At[k, i] * pn[k]
+            acc = q[t, i] + pn[i]
             for k in range(m):
                 acc += G[k, i] * st[k]
             pt[i] = acc
+        for e in range(nd):
+            k, i, v = dk[e], dj[e], dv[e]
+            for j in range(i, n):
+                Pt[i, j] += v * PA[k, j]
+            pt[i] += v * pn[k]
         for i in range(n):  # symmetric by construction: mirror the upper triangle
             for j in range(i + 1, n):
                 Pt[j, i] = Pt[i, j]
     return -1
 
 
-@_jit
-def forward_into(A, B, K, sigma, dx0, dX, dU):
-    """Roll the affine law out on the linear model: dX [T+1, n], dU [T, m] from dX[0] = dx0."""
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def riccati_into(A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p):
+    """Backward affine Riccati pass (see the module docstring) on A = I + D, B with the
+    nonzeros (dk, dj), (bk, bj) (``Structure``); writes K [T, m, n], sigma [T, m],
+    P [T+1, n, n], p [T+1, n]. Returns -1 on success, else the stage t at which
+    H = R + B' P B was not positive definite. (Compiled on first use; the quadrotor's
+    solvers use ``riccati_into_8x2``.)"""
+    n, m = B.shape[1], B.shape[2]
+    return _riccati_pass(n, m, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p)
+
+
+@_jit(_RICCATI_SIG)
+def riccati_into_8x2(A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p):
+    """``riccati_into`` compiled for n = 8 states and m = 2 inputs (the quadrotor)."""
+    return _riccati_pass(8, 2, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p)
+
+
+def riccati_kernel(n: int, m: int):
+    """The compiled Riccati pass for n states and m inputs (a specialized one for 8, 2)."""
+    return riccati_into_8x2 if (n, m) == (8, 2) else riccati_into
+
+
+@_jit(f"void({_F3}, {_F3}, {_STRUCT}, {_F3}, {_F2}, {_F1}, {_F2}, {_F2})")
+def forward_into(A, B, dk, dj, bk, bj, K, sigma, dx0, dX, dU):
+    """Roll the affine law du = K dx + sigma out on dx+ = A dx + B du (A = I + D, B with
+    the nonzeros of ``Structure``): dX [T+1, n], dU [T, m] from dX[0] = dx0."""
     T, n, m = B.shape[0], B.shape[1], B.shape[2]
     for i in range(n):
         dX[0, i] = dx0[i]
@@ -156,26 +242,30 @@ def forward_into(A, B, K, sigma, dx0, dX, dU):
                 acc += K[t, i, j] * dX[t, j]
             dU[t, i] = acc
         for i in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += A[t, i, j] * dX[t, j]
-            for j in range(m):
-                acc += B[t, i, j] * dU[t, j]
-            dX[t + 1, i] = acc
+            dX[t + 1, i] = dX[t, i]
+        for e in range(dk.shape[0]):
+            k, j = dk[e], dj[e]
+            v = A[t, k, j] - 1.0 if k == j else A[t, k, j]
+            dX[t + 1, k] += v * dX[t, j]
+        for e in range(bk.shape[0]):
+            k, j = bk[e], bj[e]
+            dX[t + 1, k] += B[t, k, j] * dU[t, j]
 
 
-@_jit
-def costates_into(A, q, qT, lam):
-    """Co-states of a stage-wise linearization: lam[T] = qT, lam[t] = q[t] + A[t]' lam[t+1]."""
+@_jit(f"void({_F3}, {_I1}, {_I1}, {_F2}, {_F1}, {_F2})")
+def costates_into(A, dk, dj, q, qT, lam):
+    """Co-states of a stage-wise linearization: lam[T] = qT, lam[t] = q[t] + A[t]' lam[t+1]
+    (A = I + D with D's nonzeros at (dk, dj))."""
     T, n = A.shape[0], A.shape[1]
     for i in range(n):
         lam[T, i] = qT[i]
     for t in range(T - 1, -1, -1):
         for i in range(n):
-            acc = q[t, i]
-            for k in range(n):
-                acc += A[t, k, i] * lam[t + 1, k]
-            lam[t, i] = acc
+            lam[t, i] = q[t, i] + lam[t + 1, i]
+        for e in range(dk.shape[0]):
+            k, i = dk[e], dj[e]
+            v = A[t, k, i] - 1.0 if k == i else A[t, k, i]
+            lam[t, i] += v * lam[t + 1, k]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -209,10 +299,13 @@ def _stack(name: str, M, T: int, shape: tuple[int, ...]) -> np.ndarray:
     return arr
 
 
-def riccati(A, B, Q, R, QT, *, S=None, q=None, r=None, qT=None) -> RiccatiResult:
+def riccati(
+    A, B, Q, R, QT, *, S=None, q=None, r=None, qT=None, structure: Structure | None = None
+) -> RiccatiResult:
     """Solve the finite-horizon affine LQ problem of the module docstring.
 
     A: [T, n, n], B: [T, n, m]; Q, R, S constant or stacked; q, r, qT default to zero.
+    ``structure``: the nonzeros of A - I and B (default: found in A and B).
     """
     A = np.ascontiguousarray(A, dtype=np.float64)
     B = np.ascontiguousarray(B, dtype=np.float64)
@@ -235,10 +328,29 @@ def riccati(A, B, Q, R, QT, *, S=None, q=None, r=None, qT=None) -> RiccatiResult
     sigma = np.empty((T, m))
     P = np.empty((T + 1, n, n))
     p = np.empty((T + 1, n))
-    failed = riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p)
+    st = structure or Structure.of(A, B)
+    failed = riccati_kernel(n, m)(A, B, *st, Q, R, S, q, r, QT, qT, K, sigma, P, p)
     return RiccatiResult(K, sigma, P, p, None if failed < 0 else int(failed))
 
 
 def tvlqr(A, B, Q, R, QT) -> RiccatiResult:
     """Time-varying LQR gains about a trajectory: du = K[t] dx (sigma = 0, p = 0)."""
     return riccati(A, B, Q, R, QT)
+
+
+def forward(A, B, K, sigma, dx0, *, structure: Structure | None = None):
+    """The affine law rolled out on the linear model: (dX [T+1, n], dU [T, m]) from dx0 [n]."""
+    A, B, K, sigma, dx0 = (np.ascontiguousarray(a, dtype=np.float64) for a in (A, B, K, sigma, dx0))
+    T, n, m = B.shape
+    dX, dU = np.empty((T + 1, n)), np.empty((T, m))
+    forward_into(A, B, *(structure or Structure.of(A, B)), K, sigma, dx0, dX, dU)
+    return dX, dU
+
+
+def costates(A, q, qT, *, structure: Structure | None = None) -> np.ndarray:
+    """lam [T+1, n]: lam[T] = qT, lam[t] = q[t] + A[t]' lam[t+1] (A: [T, n, n], q: [T, n])."""
+    A, q, qT = (np.ascontiguousarray(a, dtype=np.float64) for a in (A, q, qT))
+    st = structure or Structure.of(A, np.zeros((1, A.shape[1], 1)))
+    lam = np.empty((A.shape[0] + 1, A.shape[1]))
+    costates_into(A, st.dk, st.dj, q, qT, lam)
+    return lam

@@ -34,6 +34,8 @@ functions validate their input and call them.
 
 from __future__ import annotations
 
+import functools
+
 import numba
 import numpy as np
 
@@ -62,11 +64,48 @@ INPUT_UNITS = ("N", "N")
 
 _DEFAULT_PARAMS = Params()
 
+# Where the Euler step's Jacobians can be nonzero: A - I = dt df/dx and B = dt df/du, as
+# (row, column) pairs (the kinematic rows, then the vx, vy and w_alpha rows; B: Fs drives
+# vx, vy, w_alpha, Fd drives w_theta). ``continuous_jacobians_into`` writes no other entry.
+JACOBIAN_NONZEROS = (
+    (
+        (0, 4),
+        (1, 5),
+        (2, 6),
+        (3, 7),
+        (4, 2),
+        (4, 3),
+        (4, 6),
+        (5, 2),
+        (5, 3),
+        (5, 6),
+        (6, 2),
+        (6, 3),
+    ),
+    ((4, 0), (5, 0), (6, 0), (7, 1)),
+)
+
 _jit = numba.njit(cache=True, nogil=True)
+# The kernels every Newton iteration calls have explicit signatures: they load from numba's
+# on-disk cache when this module is imported (with numba's one-time set-up), so the first
+# solve in a process runs at the speed of the others. The rest compile or load on first use.
+_jit_sig = functools.partial(numba.njit, cache=True, nogil=True)
 
 # ----------------------------------------------------------------------------------------
 # Compiled kernels. p = [M, m, J, g, L, l] (Params.as_array()).
 # ----------------------------------------------------------------------------------------
+
+
+@_jit
+def _angles(alpha, theta):
+    """sin and cos of alpha, theta, phi = 2 alpha - theta and alpha - theta, from four
+    trigonometric calls (angle-sum identities; exact at alpha = theta = 0)."""
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    st, ct = np.sin(theta), np.cos(theta)
+    s2a, c2a = 2.0 * sa * ca, ca * ca - sa * sa
+    sp, cp = s2a * ct - c2a * st, c2a * ct + s2a * st
+    sat, cat = sa * ct - ca * st, ca * ct + sa * st
+    return sa, ca, st, ct, sp, cp, sat, cat
 
 
 @_jit
@@ -76,20 +115,19 @@ def f_into(x, u, p, out):
     alpha, theta, w = x[2], x[3], x[6]
     Fs, Fd = u[0], u[1]
     rho = m / M
-    phi = 2.0 * alpha - theta
-    st, ct = np.sin(theta), np.cos(theta)
+    sa, ca, st, ct, sp, cp, sat, _ = _angles(alpha, theta)
     # Written so that hover (theta = phi = 0, Fs = (M+m) g) gives exactly zero.
-    g4 = st + 0.5 * rho * (st - np.sin(phi))
-    g5 = ct + 0.5 * rho * (ct - np.cos(phi))
+    g4 = st + 0.5 * rho * (st - sp)
+    g5 = ct + 0.5 * rho * (ct - cp)
     mLw2 = m * L * w * w
     S = M + m
     out[0] = x[4]
     out[1] = x[5]
     out[2] = x[6]
     out[3] = x[7]
-    out[4] = (mLw2 * np.sin(alpha) - Fs * g4) / S
-    out[5] = (-mLw2 * np.cos(alpha) + Fs * g5 - S * g) / S
-    out[6] = -Fs * np.sin(alpha - theta) / (M * L)
+    out[4] = (mLw2 * sa - Fs * g4) / S
+    out[5] = (-mLw2 * ca + Fs * g5 - S * g) / S
+    out[6] = -Fs * sat / (M * L)
     out[7] = l * Fd / J
 
 
@@ -109,11 +147,7 @@ def continuous_jacobians_into(x, u, p, Ac, Bc):
     Fs = u[0]
     rho = m / M
     k = 1.0 + 0.5 * rho
-    phi = 2.0 * alpha - theta
-    sp, cp = np.sin(phi), np.cos(phi)
-    st, ct = np.sin(theta), np.cos(theta)
-    sa, ca = np.sin(alpha), np.cos(alpha)
-    sat, cat = np.sin(alpha - theta), np.cos(alpha - theta)
+    sa, ca, st, ct, sp, cp, sat, cat = _angles(alpha, theta)
     S = M + m
     mL = m * L
     g4 = k * st - 0.5 * rho * sp
@@ -169,11 +203,7 @@ def hessian_contract_into(x, u, p, lam, H):
     Fs = u[0]
     rho = m / M
     k = 1.0 + 0.5 * rho
-    phi = 2.0 * alpha - theta
-    sp, cp = np.sin(phi), np.cos(phi)
-    st, ct = np.sin(theta), np.cos(theta)
-    sa, ca = np.sin(alpha), np.cos(alpha)
-    sat, cat = np.sin(alpha - theta), np.cos(alpha - theta)
+    sa, ca, st, ct, sp, cp, sat, cat = _angles(alpha, theta)
     S = M + m
     mL = m * L
     l4 = lam[4] / S
@@ -218,7 +248,7 @@ def _continuous_jacobians_batch(X, U, p, Ac, Bc):
         continuous_jacobians_into(X[t], U[t], p, Ac[t], Bc[t])
 
 
-@_jit
+@_jit_sig("void(f8[:, ::1], f8[:, ::1], f8[::1], f8, f8[:, :, ::1], f8[:, :, ::1])")
 def jacobians_batch(X, U, p, dt, A, B):
     """A[t], B[t] along a trajectory; X: [T, 8] (or longer), U: [T, 2]."""
     for t in range(U.shape[0]):
@@ -231,7 +261,7 @@ def _hessian_batch(X, U, p, lam, H):
         hessian_contract_into(X[t], U[t], p, lam[t], H[t])
 
 
-@_jit
+@_jit_sig("void(f8[:], f8[:, :], f8[::1], f8, f8[:, ::1])")
 def rollout_into(x0, U, p, dt, X):
     """Open-loop explicit-Euler rollout: X[0] = x0, X[t+1] = F(X[t], U[t]); X: [T+1, 8]."""
     for i in range(8):

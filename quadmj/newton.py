@@ -41,13 +41,18 @@ import numpy as np
 
 from quadmj import lqr
 from quadmj.cost import TrackingCost
+from quadmj.discrete import DiscreteModel
 from quadmj.errors import InputError
 
 __all__ = [
+    "ArmijoStep",
+    "Direction",
     "IterationLog",
     "NewtonOptions",
     "NewtonResult",
     "Status",
+    "armijo_search",
+    "descent_direction",
     "quasi_static_guess",
     "solve",
 ]
@@ -214,7 +219,7 @@ class NewtonResult:
 
 
 def solve(
-    model,
+    model: DiscreteModel,
     cost: TrackingCost,
     x0,
     U0,
@@ -222,10 +227,10 @@ def solve(
     *,
     callback: Callable[[IterationLog], None] | None = None,
 ) -> NewtonResult:
-    """Run the Newton method from the input sequence U0: [TT-1, m] and initial state x0.
+    """Run the Newton method from the input sequence U0: [TT-1, m] and initial state x0: [n].
 
-    ``model`` is a discrete model (``quadmj.discrete``), ``cost`` the tracking cost; the
-    initial trajectory is the open-loop rollout of U0 from x0. ``callback`` receives each
+    ``model``: a ``quadmj.discrete.DiscreteModel``; ``cost``: the tracking cost. The initial
+    trajectory is the open-loop rollout of U0 from x0. ``callback`` receives each
     ``IterationLog`` (for progress bars).
     """
     opts = options or NewtonOptions()
@@ -248,29 +253,12 @@ def solve(
     store_all = opts.store_iterates == "all"
     iterates = {0: (X, U)} if store_all or 0 in opts.store_iterates else {}
     log: list[IterationLog] = []
-    profiles: list[ArmijoProfile] = []
     # (k, X, U, K, sigma, J, dJ, gamma) of the first and newest steps, for Armijo plots
-    first_step = last_step = None
-
-    # Buffers reused across iterations.
-    T = TT - 1
-    K = np.empty((T, m, n))
-    sigma = np.empty((T, m))
-    P = np.empty((T + 1, n, n))
-    p = np.empty((T + 1, n))
-    lam = np.empty((T + 1, n))
-    dX = np.empty((T + 1, n))
-    dU = np.empty((T, m))
-    zero_dx = np.zeros(n)
-    Q1, R1, S1 = cost.Q[None], cost.R[None], np.zeros((1, m, n))
-    tau = 1.0  # weight of the dynamics' curvature (exact method)
+    steps: list[tuple] = []
+    ws = _Workspace(TT - 1, n, m, cost)
 
     def finish(status: Status, message: str, iterations: int, gains) -> NewtonResult:
         elapsed = time.perf_counter() - t_start  # the Armijo plots' samples are not timed
-        if first_step is not None:
-            profiles.append(_armijo_profile(model, cost, first_step, opts))
-            if last_step[0] != first_step[0]:
-                profiles.append(_armijo_profile(model, cost, last_step, opts))
         return NewtonResult(
             x=X,
             u=U,
@@ -280,7 +268,7 @@ def solve(
             iterations=iterations,
             log=tuple(log),
             iterates=iterates,
-            armijo_profiles=tuple(profiles),
+            armijo_profiles=tuple(_armijo_profile(model, cost, s, opts) for s in steps),
             K=gains,
             solve_time_s=elapsed,
             options=opts,
@@ -290,106 +278,160 @@ def solve(
         return finish(Status.DIVERGED, "the initial rollout is not finite", 0, None)
     for k in range(opts.max_iterations + 1):
         t_it = time.perf_counter()
-        A, B = model.linearize(X, U)
-        q, r, qT = cost.gradients(X, U)
-        lqr.costates_into(A, q, qT, lam)
-        with np.errstate(over="ignore", invalid="ignore"):
-            # The open-loop gradient grows like the unstable Euler-discretized pendulum
-            # modes over the horizon (it overflows beyond ~10^5 steps); only logged.
-            grad_norm = float(np.linalg.norm(r + np.einsum("tij,ti->tj", B, lam[1:])))
-        if opts.method == "exact":
-            # Newton's Hessian is the cost's plus tau times the dynamics' curvature; tau = 1
-            # is exact Newton. Where the LQ problem is not convex (some H_t not positive
-            # definite), tau is halved until it is (tau = 0 is the regularized method).
-            Hxx, Huu, Hux = model.second_order(X, U, lam)
-            tau = 1.0
-            while True:
-                Qs, Rs, Ss = Q1 + tau * Hxx, R1 + tau * Huu, tau * Hux
-                failed = lqr.riccati_into(A, B, Qs, Rs, Ss, q, r, cost.QT, qT, K, sigma, P, p)
-                if failed < 0:
-                    break
-                if tau == 0.0:
-                    return finish(
-                        Status.DIVERGED,
-                        f"Riccati pass failed at stage {failed} (H not positive definite)",
-                        k,
-                        None,
-                    )
-                tau = 0.0 if tau < 1.0 / 64 else 0.5 * tau
-        else:
-            failed = lqr.riccati_into(A, B, Q1, R1, S1, q, r, cost.QT, qT, K, sigma, P, p)
-            if failed >= 0:
-                return finish(
-                    Status.DIVERGED,
-                    f"Riccati pass failed at stage {failed} (H not positive definite)",
-                    k,
-                    None,
-                )
-        lqr.forward_into(A, B, K, sigma, zero_dx, dX, dU)
-        dJ = float(np.sum(q * dX[:-1]) + np.sum(r * dU) + qT @ dX[-1])
-        du_norm = float(np.linalg.norm(dU))
-        if not (np.isfinite(dJ) and np.all(np.isfinite(K))):
-            return finish(
-                Status.DIVERGED, f"non-finite descent direction at iteration {k}", k, None
-            )
+        d = descent_direction(model, cost, X, U, method=opts.method, workspace=ws)
+        if d.failure:
+            return finish(Status.DIVERGED, f"{d.failure} at iteration {k}", k, None)
         stop = None
-        if -dJ <= opts.rtol * J:
+        if -d.dJ <= opts.rtol * J:
             stop = (
                 Status.CONVERGED,
-                f"converged: -dJ = {-dJ:.3g} <= rtol * J after {k} iterations",
+                f"converged: -dJ = {-d.dJ:.3g} <= rtol * J after {k} iterations",
             )
         elif k == opts.max_iterations:
             stop = (
                 Status.MAX_ITERATIONS,
-                f"not converged in {k} iterations (-dJ / J = {-dJ / J:.3g} > rtol = {opts.rtol:g})",
+                f"not converged in {k} iterations "
+                f"(-dJ / J = {-d.dJ / J:.3g} > rtol = {opts.rtol:g})",
             )
-        if stop is not None:
-            log.append(
-                IterationLog(k, J, grad_norm, dJ, du_norm, 0.0, (), tau, time.perf_counter() - t_it)
-            )
-            if callback:
-                callback(log[-1])
-            return finish(*stop, k, K.copy())
-        # Armijo backtracking on the closed-loop update.
-        gamma, trials, accepted = opts.gamma0, [], None
-        for _ in range(opts.max_trials):
-            Xn, Un = model.closed_loop(X, U, K, sigma, gamma)
-            Jn = cost.value(Xn, Un)
-            trials.append((gamma, Jn))
-            if np.isfinite(Jn) and Jn <= J + opts.armijo_c * gamma * dJ:
-                accepted = gamma
-                break
-            gamma *= opts.armijo_beta
+        search = None if stop else armijo_search(model, cost, X, U, J, d, opts)
         log.append(
             IterationLog(
                 k,
                 J,
-                grad_norm,
-                dJ,
-                du_norm,
-                accepted or 0.0,
-                tuple(trials),
-                tau,
+                d.grad_norm,
+                d.dJ,
+                d.du_norm,
+                search.gamma if search else 0.0,
+                search.trials if search else (),
+                d.tau,
                 time.perf_counter() - t_it,
             )
         )
         if callback:
             callback(log[-1])
-        if accepted is None:
+        if stop is not None:
+            return finish(*stop, k, d.K.copy())
+        if not search.gamma:
             return finish(
                 Status.LINE_SEARCH_FAILED,
                 f"no sufficient decrease in "
-                f"{opts.max_trials} Armijo trials at iteration {k} (dJ = {dJ:.3g})",
+                f"{opts.max_trials} Armijo trials at iteration {k} (dJ = {d.dJ:.3g})",
                 k,
-                K.copy(),
+                d.K.copy(),
             )
         if opts.armijo_samples:
-            last_step = (k, X, U, K.copy(), sigma.copy(), J, dJ, accepted)
-            first_step = first_step or last_step
-        X, U, J = Xn, Un, Jn
+            # keep the first and the newest step
+            steps[min(len(steps), 1) :] = [
+                (k, X, U, d.K.copy(), d.sigma.copy(), J, d.dJ, search.gamma)
+            ]
+        X, U, J = search.X, search.U, search.cost
         if store_all or (k + 1) in opts.store_iterates:
             iterates[k + 1] = (X, U)
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+class _Workspace:
+    """Buffers reused across iterations (T stages, n states, m inputs)."""
+
+    def __init__(self, T: int, n: int, m: int, cost: TrackingCost) -> None:
+        self.K = np.empty((T, m, n))
+        self.sigma = np.empty((T, m))
+        self.P = np.empty((T + 1, n, n))
+        self.p = np.empty((T + 1, n))
+        self.lam = np.empty((T + 1, n))
+        self.dX = np.empty((T + 1, n))
+        self.dU = np.empty((T, m))
+        self.zero_dx = np.zeros(n)
+        self.Q1, self.R1, self.S1 = cost.Q[None], cost.R[None], np.zeros((1, m, n))
+
+
+@dataclasses.dataclass(frozen=True)
+class Direction:
+    """A Newton direction at (X, U): the affine law du = K dx + sigma (K: [T, m, n],
+    sigma: [T, m]) and its rollout on the linearization (dX: [T+1, n], dU: [T, m]); dJ the
+    directional derivative, du_norm = ||dU||, grad_norm = ||dJ/dU||, tau the curvature
+    weight used. ``failure`` names why no direction exists ('' when one does); the arrays
+    are the solver's buffers, overwritten by the next call."""
+
+    K: np.ndarray
+    sigma: np.ndarray
+    dX: np.ndarray
+    dU: np.ndarray
+    dJ: float
+    du_norm: float
+    grad_norm: float
+    tau: float
+    failure: str = ""
+
+
+def descent_direction(
+    model: DiscreteModel, cost: TrackingCost, X, U, *, method: str, workspace: _Workspace
+) -> Direction:
+    """Steps 1-4 of the module docstring: linearize, co-states, the Riccati pass, dJ."""
+    ws = workspace
+    A, B = model.linearize(X, U)
+    st = model.structure or lqr.Structure.of(A, B)
+    q, r, qT = cost.gradients(X, U)
+    lqr.costates_into(A, st.dk, st.dj, q, qT, ws.lam)
+    with np.errstate(over="ignore", invalid="ignore"):
+        # The open-loop gradient grows like the unstable Euler-discretized pendulum
+        # modes over the horizon (it overflows beyond ~10^5 steps); only logged.
+        grad_norm = float(np.linalg.norm(r + np.einsum("tij,ti->tj", B, ws.lam[1:])))
+
+    kernel = lqr.riccati_kernel(model.nx, model.nu)
+
+    def riccati(Q, R, S) -> int:
+        return kernel(A, B, *st, Q, R, S, q, r, cost.QT, qT, ws.K, ws.sigma, ws.P, ws.p)
+
+    tau = 0.0
+    if method == "exact":
+        # Newton's Hessian is the cost's plus tau times the dynamics' curvature; tau = 1
+        # is exact Newton. Where the LQ problem is not convex (some H_t not positive
+        # definite), tau is halved until it is (tau = 0 is the regularized method).
+        Hxx, Huu, Hux = model.second_order(X, U, ws.lam)
+        tau = 1.0
+        while tau > 0.0 and riccati(ws.Q1 + tau * Hxx, ws.R1 + tau * Huu, tau * Hux) >= 0:
+            tau = 0.0 if tau < 1.0 / 64 else 0.5 * tau
+    failed = -1 if tau > 0.0 else riccati(ws.Q1, ws.R1, ws.S1)
+    if failed >= 0:
+        return Direction(
+            ws.K, ws.sigma, ws.dX, ws.dU, np.nan, np.nan, grad_norm, tau,
+            f"Riccati pass failed at stage {failed} (H not positive definite)",
+        )  # fmt: skip
+    lqr.forward_into(A, B, *st, ws.K, ws.sigma, ws.zero_dx, ws.dX, ws.dU)
+    dJ = float(np.sum(q * ws.dX[:-1]) + np.sum(r * ws.dU) + qT @ ws.dX[-1])
+    failure = "" if np.isfinite(dJ) and np.all(np.isfinite(ws.K)) else "non-finite direction"
+    return Direction(
+        ws.K, ws.sigma, ws.dX, ws.dU, dJ, float(np.linalg.norm(ws.dU)), grad_norm, tau, failure
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmijoStep:
+    """The outcome of ``armijo_search``: the accepted gamma (0.0 if none) with its
+    trajectory and cost, and (gamma, J(gamma)) of every trial."""
+
+    gamma: float
+    X: np.ndarray | None
+    U: np.ndarray | None
+    cost: float
+    trials: tuple[tuple[float, float], ...]
+
+
+def armijo_search(
+    model: DiscreteModel, cost: TrackingCost, X, U, J: float, d: Direction, opts: NewtonOptions
+) -> ArmijoStep:
+    """Step 5: backtrack gamma = gamma0 beta^i on the closed-loop update until
+    J(gamma) <= J + c gamma dJ with J(gamma) finite (a non-finite cost is no decrease)."""
+    gamma, trials = opts.gamma0, []
+    for _ in range(opts.max_trials):
+        Xn, Un = model.closed_loop(X, U, d.K, d.sigma, gamma)
+        Jn = cost.value(Xn, Un)
+        trials.append((gamma, Jn))
+        if np.isfinite(Jn) and Jn <= J + opts.armijo_c * gamma * d.dJ:
+            return ArmijoStep(gamma, Xn, Un, Jn, tuple(trials))
+        gamma *= opts.armijo_beta
+    return ArmijoStep(0.0, None, None, np.inf, tuple(trials))
 
 
 def _armijo_profile(model, cost, step, opts: NewtonOptions) -> ArmijoProfile:

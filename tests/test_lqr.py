@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
+from conftest import random_states
 
 from quadmj import lqr, model
+from quadmj.discrete import EulerQuadrotor
 from quadmj.equilibria import hover
 from quadmj.errors import InputError
 
@@ -61,13 +63,11 @@ def test_affine_lqr_equals_the_kkt_solution(rng):
         assert res.ok
         dx0 = rng.normal(size=4)
         X_ref, U_ref, J_ref = _kkt_solution(A, B, Q, R, S, q, r, QT, qT, dx0)
-        T, n, m = B.shape
-        X, U = np.empty((T + 1, n)), np.empty((T, m))
-        lqr.forward_into(A, B, res.K, res.sigma, dx0, X, U)
+        X, U = lqr.forward(A, B, res.K, res.sigma, dx0)
         np.testing.assert_allclose(U, U_ref, rtol=1e-9, atol=1e-10)
         np.testing.assert_allclose(X, X_ref, rtol=1e-9, atol=1e-10)
         # the value function: J* = 1/2 dx0' P0 dx0 + p0' dx0 + c, with c from dx0 = 0
-        _, _, J_zero = _kkt_solution(A, B, Q, R, S, q, r, QT, qT, np.zeros(n))
+        _, _, J_zero = _kkt_solution(A, B, Q, R, S, q, r, QT, qT, np.zeros(4))
         assert 0.5 * dx0 @ res.P[0] @ dx0 + res.p[0] @ dx0 + J_zero == pytest.approx(
             J_ref, rel=1e-9
         )
@@ -119,3 +119,52 @@ def test_riccati_validates_shapes():
         lqr.riccati(np.zeros((3, 2, 3)), np.zeros((3, 2, 1)), np.eye(2), np.eye(1), np.eye(2))
     with pytest.raises(InputError, match="Q must be"):
         lqr.riccati(np.zeros((3, 2, 2)), np.zeros((3, 2, 1)), np.eye(3), np.eye(1), np.eye(2))
+
+
+def _plain_riccati(A, B, Q, R, QT, q, r, qT):
+    """The textbook affine recursion in plain numpy, dense matrices (the slow reference)."""
+    T, n, m = B.shape
+    P, p = QT.copy(), qT.copy()
+    K, sigma = np.empty((T, m, n)), np.empty((T, m))
+    for t in range(T - 1, -1, -1):
+        H = R + B[t].T @ P @ B[t]
+        G = B[t].T @ P @ A[t]
+        h = r[t] + B[t].T @ p
+        K[t], sigma[t] = -np.linalg.solve(H, G), -np.linalg.solve(H, h)
+        P, p = Q + A[t].T @ P @ A[t] + G.T @ K[t], q[t] + A[t].T @ p + G.T @ sigma[t]
+    return K, sigma, P, p
+
+
+def test_structured_quadrotor_pass_equals_a_dense_plain_loop(rng):
+    """The 8x2 kernel that skips the structural zeros of A - I and B (``Structure``) gives
+    the gains of a dense textbook loop, and the generic kernel the same numbers."""
+    T = 40
+    x, u = random_states(rng, T)
+    A, B = model.jacobians(x, u, dt=0.01)
+    st = EulerQuadrotor.structure
+    assert st.covers(A, B) and len(st.dk) == 12 and len(st.bk) == 4
+    Q = np.diag([20, 45, 5, 5, 4, 5, 20, 4.0])
+    R = np.diag([1.0, 2.0])
+    q, r, qT = rng.normal(size=(T, 8)), rng.normal(size=(T, 2)), rng.normal(size=8)
+    res = lqr.riccati(A, B, Q, R, Q, q=q, r=r, qT=qT, structure=st)
+    K, sigma, P0, p0 = _plain_riccati(A, B, Q, R, Q, q, r, qT)
+    np.testing.assert_allclose(res.K, K, rtol=1e-9, atol=1e-9 * np.abs(K).max())
+    np.testing.assert_allclose(res.sigma, sigma, rtol=1e-9, atol=1e-9 * np.abs(sigma).max())
+    np.testing.assert_allclose(res.P[0], P0, rtol=1e-9, atol=1e-9 * np.abs(P0).max())
+    np.testing.assert_allclose(res.p[0], p0, rtol=1e-9, atol=1e-9 * np.abs(p0).max())
+    generic = lqr.Structure.dense(8, 2)
+    K2, s2, P2, p2 = (np.empty_like(a) for a in (res.K, res.sigma, res.P, res.p))
+    Q3, R3, S3 = Q[None].copy(), R[None].copy(), np.zeros((1, 2, 8))
+    assert lqr.riccati_into(A, B, *generic, Q3, R3, S3, q, r, Q, qT, K2, s2, P2, p2) == -1
+    np.testing.assert_allclose(K2, res.K, rtol=1e-12, atol=1e-12 * np.abs(K).max())
+
+
+def test_structure_from_data_and_its_check():
+    A = np.repeat(np.eye(3)[None], 2, 0)
+    A[1, 0, 2] = 0.5
+    B = np.zeros((2, 3, 1))
+    B[0, 1, 0] = 1.0
+    st = lqr.Structure.of(A, B)
+    assert st.dk.tolist() == [0] and st.dj.tolist() == [2] and st.bk.tolist() == [1]
+    A[0, 2, 1] = 1e-3
+    assert not st.covers(A, B) and lqr.Structure.dense(3, 1).covers(A, B)

@@ -43,8 +43,7 @@ def test_linear_quadratic_problem_converges_in_one_step(rng):
     q, r, qT = cost.gradients(X0, np.zeros((TT - 1, m)))
     As, Bs = lin.linearize(X0, np.zeros((TT - 1, m)))
     ric = lqr.riccati(As, Bs, cost.Q, cost.R, cost.QT, q=q, r=r, qT=qT)
-    dX, dU = np.empty((TT, n)), np.empty((TT - 1, m))
-    lqr.forward_into(As, Bs, ric.K, ric.sigma, np.zeros(n), dX, dU)
+    dX, dU = lqr.forward(As, Bs, ric.K, ric.sigma, np.zeros(n))
     np.testing.assert_allclose(res.u, dU, rtol=1e-9, atol=1e-11)
     np.testing.assert_allclose(res.x, X0 + dX, rtol=1e-9, atol=1e-11)
 
@@ -55,8 +54,7 @@ def test_costate_gradient_equals_finite_differences_of_the_cost(rng):
     X = mdl.rollout(x0, U)
     A, B = mdl.linearize(X, U)
     q, r, qT = cost.gradients(X, U)
-    lam = np.empty((len(X), 8))
-    lqr.costates_into(A, q, qT, lam)
+    lam = lqr.costates(A, q, qT)
     grad = r + np.einsum("tij,ti->tj", B, lam[1:])
     J = lambda U: cost.value(mdl.rollout(x0, U), U)  # noqa: E731
     fd = np.zeros_like(U)
