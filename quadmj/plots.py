@@ -1,5 +1,11 @@
 """The report's plots as PNG files (matplotlib, Agg backend, written atomically).
 
+Drawn for speed (the four plots of ``quadmj optimize`` take ~0.4 s, not 3 s): figures
+are made with ``matplotlib.figure.Figure`` on an Agg canvas (no pyplot, no GUI backend),
+with fixed margins instead of a layout engine (constrained layout re-draws every figure
+several times to measure it), plain-text symbols instead of mathtext, and long curves
+thinned to at most ~2 points per pixel column before drawing.
+
 Trajectory generation (chapter 3): ``plot_trajectory`` (optimal vs desired, all states and
 inputs; optionally intermediate iterates), ``plot_armijo`` (cost along the step size with
 the sufficient-decrease line), ``plot_convergence`` (descent-direction norm and cost along
@@ -10,6 +16,7 @@ with their bounds).
 
 from __future__ import annotations
 
+import itertools
 import os
 import pathlib
 from collections.abc import Mapping, Sequence
@@ -29,48 +36,94 @@ __all__ = [
 ]
 
 _LABELS = {
-    "xp": r"$x_p$",
-    "yp": r"$y_p$",
-    "alpha": r"$\alpha$",
-    "theta": r"$\theta$",
-    "vx": r"$v_x$",
-    "vy": r"$v_y$",
-    "w_alpha": r"$\omega_\alpha$",
-    "w_theta": r"$\omega_\theta$",
-    "Fs": r"$F_s$",
-    "Fd": r"$F_d$",
+    "xp": "xₚ",
+    "yp": "yₚ",
+    "alpha": "α",
+    "theta": "θ",
+    "vx": "vₓ",
+    "vy": "v_y",
+    "w_alpha": "ω_α",
+    "w_theta": "ω_θ",
+    "Fs": "Fₛ",
+    "Fd": "F_d",
 }
 _COLORS = {"opt": "#1f5fbf", "ref": "#d62728", "sys": "#2ca02c", "bound": "#7f7f7f"}
 
 
-def _pyplot():
-    import matplotlib
+_DPI = 110
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
 
-    return plt
+def _figure(figsize, title: str | None = None, **margins):
+    """An Agg-backed Figure (no pyplot) with fixed margins (fractions of the figure)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize, dpi=_DPI)
+    FigureCanvasAgg(fig)
+    fig.subplots_adjust(**margins)
+    if title:
+        fig.suptitle(title, y=0.995, va="top")
+    return fig
 
 
 def _save(fig, path: str | os.PathLike) -> pathlib.Path:
     path = pathlib.Path(path)
     with atomic_path(path, ".png") as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    _pyplot().close(fig)
+        # zlib level 1: ~4x faster to encode than the default 6, files ~1.3x larger
+        fig.savefig(tmp, dpi=_DPI, format="png", pil_kwargs={"compress_level": 1})
     return path
 
 
-def _grid(plt, title: str):
-    fig, axes = plt.subplots(5, 2, figsize=(11, 11), sharex=True, constrained_layout=True)
-    fig.suptitle(title)
+def _grid(title: str, rows: int = 5, cols: int = 2, figsize=(11, 11)):
+    fig = _figure(
+        figsize, title, left=0.08, right=0.985, bottom=0.05, top=0.955, hspace=0.12, wspace=0.22
+    )
+    axes = fig.subplots(rows, cols, sharex=True)
     return fig, axes.ravel()
+
+
+def _thin(t: np.ndarray, y: np.ndarray, width_px: float = 600.0):
+    """(t, y) with at most ~2 samples per pixel column: the min and max of each bin, in time
+    order (what a line at that resolution shows anyway). Short curves are returned as is."""
+    n = len(y)
+    bins = int(width_px)
+    if n <= 10 * bins:
+        return t, y
+    edges = np.linspace(0, n, bins + 1).astype(int)
+    idx = []
+    for a, b in itertools.pairwise(edges):
+        seg = y[a:b]
+        i, j = a + int(np.argmin(seg)), a + int(np.argmax(seg))
+        idx.extend((i, j) if i <= j else (j, i))
+    idx = np.unique(np.concatenate([[0], idx, [n - 1]]))
+    return t[idx], y[idx]
+
+
+def _line(ax, t, y, *args, **kwargs):
+    tt, yy = _thin(np.asarray(t), np.asarray(y))
+    return ax.plot(tt, yy, *args, **kwargs)
 
 
 def _label(ax, i: int) -> None:
     names = STATE_NAMES + INPUT_NAMES
     units = STATE_UNITS + INPUT_UNITS
     ax.set_ylabel(f"{_LABELS[names[i]]} [{units[i]}]")
+    _ticks(ax)
+
+
+def _ticks(ax, *, integer_x: bool = False) -> None:
+    """A grid and few ticks (at most ~5 per axis, no minor ticks on log axes): ticks are
+    matplotlib's costliest artists."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullLocator
+
     ax.grid(alpha=0.3)
+    ax.xaxis.set_major_locator(MaxNLocator(5, integer=integer_x))
+    if ax.get_yscale() == "log":
+        ax.yaxis.set_major_locator(LogLocator(numticks=6))
+        ax.yaxis.set_minor_locator(NullLocator())
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:.0e}"))  # no mathtext
+    else:
+        ax.yaxis.set_major_locator(MaxNLocator(5))
 
 
 def plot_trajectory(
@@ -83,40 +136,64 @@ def plot_trajectory(
     *,
     iterates: Mapping[int, tuple[np.ndarray, np.ndarray]] | None = None,
     title: str = "Optimal trajectory",
+    iterates_path=None,
+    iterates_title: str = "Intermediate trajectories",
 ) -> pathlib.Path:
     """All 8 states and 2 inputs: optimal (x: [TT, 8], u: [TT-1, 2]) against the desired
-    curve (x_ref, u_ref), with the trajectories of ``iterates`` {k: (X, U)} if given."""
-    plt = _pyplot()
-    fig, axes = _grid(plt, title)
+    curve (x_ref, u_ref), with the trajectories of ``iterates`` {k: (X, U)} if given.
+
+    ``iterates_path``: also write the figure with the iterates added there (titled
+    ``iterates_title``), reusing the drawn figure (about half the cost of a second one);
+    ``iterates`` then go only into that file.
+    """
+    fig, axes = _grid(title)
     t = np.asarray(t)
-    shades = plt.cm.Greys(np.linspace(0.35, 0.75, max(len(iterates or {}), 1)))
     for i, ax in enumerate(axes):
         is_state = i < 8
         tt = t if is_state else t[:-1]
         col = i if is_state else i - 8
-        for shade, (k, (Xk, Uk)) in zip(shades, sorted((iterates or {}).items())):
-            data = Xk[:, col] if is_state else Uk[:, col]
-            ax.plot(tt, data, color=shade, lw=1.0, ls=":", label=f"iteration {k}")
         ref = x_ref[:, col] if is_state else u_ref[:, col]
         opt = x[:, col] if is_state else u[:, col]
-        ax.plot(tt, ref, color=_COLORS["ref"], lw=1.3, ls="--", label="desired")
-        ax.plot(tt, opt, color=_COLORS["opt"], lw=1.6, label="optimal")
+        _line(ax, tt, ref, color=_COLORS["ref"], lw=1.3, ls="--", label="desired")
+        _line(ax, tt, opt, color=_COLORS["opt"], lw=1.6, label="optimal")
         _label(ax, i)
-    axes[0].legend(loc="best", fontsize=8)
     for ax in axes[-2:]:
         ax.set_xlabel("t [s]")
-    return _save(fig, path)
+    if iterates_path is None:
+        _add_iterates(axes, t, iterates)
+        axes[0].legend(loc="upper left", fontsize=8)
+        return _save(fig, path)
+    axes[0].legend(loc="upper left", fontsize=8)
+    _save(fig, path)
+    _add_iterates(axes, t, iterates)
+    axes[0].legend(loc="upper left", fontsize=8)
+    fig.suptitle(iterates_title, y=0.995, va="top")
+    _save(fig, iterates_path)
+    return pathlib.Path(path)
+
+
+def _add_iterates(axes, t, iterates) -> None:
+    """The trajectories {k: (X, U)} as dotted grey lines under the others."""
+    from matplotlib import colormaps
+
+    shades = colormaps["Greys"](np.linspace(0.35, 0.75, max(len(iterates or {}), 1)))
+    for shade, (k, (Xk, Uk)) in zip(shades, sorted((iterates or {}).items())):
+        for i, ax in enumerate(axes):
+            data = Xk[:, i] if i < 8 else Uk[:, i - 8]
+            tt = t if i < 8 else t[:-1]
+            _line(ax, tt, data, color=shade, lw=1.0, ls=":", label=f"iteration {k}", zorder=1.5)
 
 
 def plot_armijo(path, profiles: Sequence) -> pathlib.Path:
     """J(gamma) along the closed-loop update with the Armijo line J + c gamma dJ and the
     tangent J + gamma dJ, one panel per ``ArmijoProfile`` (first and last iterations)."""
-    plt = _pyplot()
     n = max(len(profiles), 1)
-    fig, axes = plt.subplots(1, n, figsize=(5.5 * n, 4.2), constrained_layout=True, squeeze=False)
+    fig = _figure((5.5 * n, 4.2), left=0.1 / n, right=1 - 0.02 / n, bottom=0.12, top=0.92)
+    fig.subplots_adjust(wspace=0.25)
+    axes = fig.subplots(1, n, squeeze=False)
     for ax, prof in zip(axes[0], profiles):
         g = prof.gammas
-        ax.plot(g, prof.costs, color=_COLORS["opt"], lw=1.8, label=r"$J(\gamma)$")
+        ax.plot(g, prof.costs, color=_COLORS["opt"], lw=1.8, label="J(γ)")
         ax.plot(
             g,
             prof.cost + prof.c * g * prof.dJ,
@@ -129,14 +206,14 @@ def plot_armijo(path, profiles: Sequence) -> pathlib.Path:
             prof.accepted,
             color=_COLORS["sys"],
             lw=1,
-            label=f"accepted $\\gamma$ = {prof.accepted:.3g}",
+            label=f"accepted γ = {prof.accepted:.3g}",
         )
         lo, hi = np.min(prof.costs), np.max(prof.costs)
         ax.set_ylim(lo - 0.1 * (hi - lo + 1e-12), hi + 0.1 * (hi - lo + 1e-12))
         ax.set_title(f"Armijo, iteration {prof.k}")
-        ax.set_xlabel(r"step size $\gamma$")
+        ax.set_xlabel("step size γ")
         ax.set_ylabel("cost J")
-        ax.grid(alpha=0.3)
+        _ticks(ax)
         ax.legend(fontsize=8)
     return _save(fig, path)
 
@@ -144,27 +221,27 @@ def plot_armijo(path, profiles: Sequence) -> pathlib.Path:
 def plot_convergence(path, log: Sequence, *, final_cost: float) -> pathlib.Path:
     """Semilog plots along the iterations: ||dU|| (the report's descent measure), -dJ,
     the cost J and J - J_final."""
-    plt = _pyplot()
     k = np.array([it.k for it in log])
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    fig = _figure((11, 4.2), left=0.07, right=0.985, bottom=0.12, top=0.92, wspace=0.2)
+    axes = fig.subplots(1, 2)
     ax = axes[0]
     ax.semilogy(
         k,
         [max(it.du_norm, 1e-300) for it in log],
         "o-",
         color=_COLORS["opt"],
-        label=r"$\|\Delta u\|$",
+        label="‖Δu‖",
     )
     ax.semilogy(
         k,
         [max(-it.dJ, 1e-300) for it in log],
         "s--",
         color=_COLORS["ref"],
-        label=r"$-\nabla J^\top \Delta u$",
+        label="−∇J·Δu",
     )
     ax.set_title("Descent direction")
     ax.set_xlabel("iteration")
-    ax.grid(alpha=0.3, which="both")
+    _ticks(ax, integer_x=True)
     ax.legend()
     ax = axes[1]
     cost = np.array([it.cost for it in log])
@@ -172,26 +249,24 @@ def plot_convergence(path, log: Sequence, *, final_cost: float) -> pathlib.Path:
     gap = cost - final_cost
     keep = gap > 0
     if np.any(keep):
-        ax.semilogy(k[keep], gap[keep], "s--", color=_COLORS["ref"], label=r"$J - J^*$")
+        ax.semilogy(k[keep], gap[keep], "s--", color=_COLORS["ref"], label="J − J*")
     ax.set_title("Cost")
     ax.set_xlabel("iteration")
-    ax.grid(alpha=0.3, which="both")
+    _ticks(ax, integer_x=True)
     ax.legend()
-    for a in axes:
-        a.xaxis.get_major_locator().set_params(integer=True)
     return _save(fig, path)
 
 
 def plot_tracking(path, t, x, u, x_opt, u_opt, *, title: str) -> pathlib.Path:
     """Closed-loop states and inputs (x: [N, 8], u: [N-1, 2]) against the optimal ones."""
-    plt = _pyplot()
-    fig, axes = _grid(plt, title)
+    fig, axes = _grid(title)
     t = np.asarray(t)
     for i, ax in enumerate(axes):
         is_state = i < 8
         col = i if is_state else i - 8
         tt = t if is_state else t[:-1]
-        ax.plot(
+        _line(
+            ax,
             tt,
             x_opt[:, col] if is_state else u_opt[:, col],
             color=_COLORS["opt"],
@@ -199,7 +274,8 @@ def plot_tracking(path, t, x, u, x_opt, u_opt, *, title: str) -> pathlib.Path:
             lw=1.3,
             label="optimal",
         )
-        ax.plot(
+        _line(
+            ax,
             tt,
             x[:, col] if is_state else u[:, col],
             color=_COLORS["sys"],
@@ -207,7 +283,7 @@ def plot_tracking(path, t, x, u, x_opt, u_opt, *, title: str) -> pathlib.Path:
             label="closed loop",
         )
         _label(ax, i)
-    axes[0].legend(fontsize=8)
+    axes[0].legend(loc="upper left", fontsize=8)
     for ax in axes[-2:]:
         ax.set_xlabel("t [s]")
     return _save(fig, path)
@@ -216,24 +292,20 @@ def plot_tracking(path, t, x, u, x_opt, u_opt, *, title: str) -> pathlib.Path:
 def plot_tracking_errors(path, t, errors: Mapping[str, np.ndarray], *, title: str) -> pathlib.Path:
     """Tracking errors x - x_opt [N, 8] of several runs (label -> array), one panel per
     state; the absolute position error on a log scale in an extra panel."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(3, 3, figsize=(12, 9), sharex=True, constrained_layout=True)
-    fig.suptitle(title)
-    axes = axes.ravel()
+    fig, axes = _grid(title, 3, 3, figsize=(12, 9))
     t = np.asarray(t)
     for label, err in errors.items():
         n = len(err)
         for i in range(8):
-            axes[i].plot(t[:n], err[:, i], lw=1.2, label=label)
-        axes[8].semilogy(
-            t[:n], np.maximum(np.hypot(err[:, 0], err[:, 1]), 1e-12), lw=1.2, label=label
-        )
+            _line(axes[i], t[:n], err[:, i], lw=1.2, label=label)
+        _line(axes[8], t[:n], np.maximum(np.hypot(err[:, 0], err[:, 1]), 1e-12), lw=1.2)
+        axes[8].set_yscale("log")
     for i in range(8):
         axes[i].set_ylabel(f"error {_LABELS[STATE_NAMES[i]]} [{STATE_UNITS[i]}]")
-        axes[i].grid(alpha=0.3)
+        _ticks(axes[i])
     axes[8].set_ylabel("position error [m]")
-    axes[8].grid(alpha=0.3, which="both")
-    axes[0].legend(fontsize=7)
+    _ticks(axes[8])
+    axes[0].legend(loc="upper right", fontsize=7)
     for ax in axes[-3:]:
         ax.set_xlabel("t [s]")
     return _save(fig, path)
@@ -241,13 +313,11 @@ def plot_tracking_errors(path, t, errors: Mapping[str, np.ndarray], *, title: st
 
 def plot_inputs(path, t, u, u_opt, *, lower=None, upper=None, title: str) -> pathlib.Path:
     """Inputs u: [N-1, 2] against u_opt with the bounds (lower, upper: [2]) if given."""
-    plt = _pyplot()
-    fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True, constrained_layout=True)
-    fig.suptitle(title)
+    fig, axes = _grid(title, 2, 1, figsize=(9, 5.5))
     tt = np.asarray(t)[: len(u)]
     for j, ax in enumerate(axes):
-        ax.plot(tt, u_opt[: len(u), j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
-        ax.plot(tt, u[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
+        _line(ax, tt, u_opt[: len(u), j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
+        _line(ax, tt, u[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
         lo, hi = float(np.min(u[:, j], initial=np.inf)), float(np.max(u[:, j], initial=-np.inf))
         span = max(hi - lo, 1e-6)
         far = []
@@ -269,6 +339,6 @@ def plot_inputs(path, t, u, u_opt, *, lower=None, upper=None, title: str) -> pat
                 color=_COLORS["bound"],
             )
         _label(ax, 8 + j)
-    axes[0].legend(fontsize=8)
+    axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("t [s]")
     return _save(fig, path)

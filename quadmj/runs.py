@@ -217,19 +217,13 @@ def write_optimize_plots(out: pathlib.Path, problem: Problem, result: NewtonResu
             ref.x,
             ref.u,
             title=f"Task {name}: optimal trajectory (J* = {result.cost:.6f})",
+            iterates=result.iterates,
+            iterates_path=out / "iterations.png" if result.iterates else None,
+            iterates_title=f"Task {name}: intermediate trajectories",
         )
     }
     if result.iterates:
-        files["iterations_plot"] = plots.plot_trajectory(
-            out / "iterations.png",
-            ref.t,
-            result.x,
-            result.u,
-            ref.x,
-            ref.u,
-            iterates=result.iterates,
-            title=f"Task {name}: intermediate trajectories",
-        )
+        files["iterations_plot"] = out / "iterations.png"
     if result.armijo_profiles:
         files["armijo_plot"] = plots.plot_armijo(out / "armijo.png", result.armijo_profiles)
     files["convergence_plot"] = plots.plot_convergence(
