@@ -3,12 +3,20 @@
   python benchmarks/bench_newton.py            # all tables (about a minute)
   python benchmarks/bench_newton.py --quick    # fewer repeats, no 10^5 horizon
 
+The machine may be shared: every figure is a median of repeats, and the tables that
+compare two things interleave them.
+
 Tables:
-1. per task (1, 2, doubles), both methods: iterations, warm solve time (median of
-   repeats, in-process, numba kernels compiled), time per iteration, and the first call in
-   a fresh process (import + problem + solve, numba cache warm);
-2. the first call in a fresh process with an empty numba cache (compilation included);
-3. horizon scaling on task 2's weights: 10^3, 10^4, 10^5 steps at dt = 0.01 s.
+1. per task (1, 2, doubles), both methods: iterations, cost, warm solve time (median of
+   repeats, in-process, numba kernels loaded), time per iteration, and the first call in
+   a fresh process (import + problem + first solve, numba cache warm);
+2. one Riccati pass on task 2 (2999 stages): the structured 8x2 kernel (skips the zeros of
+   A - I and B) against the generic dense kernel, interleaved;
+3. CasADi + IPOPT on the same problems (Euler steps as equality constraints, exact
+   Hessian), in the same process, interleaved with Newton; skipped when casadi is absent
+   (``pip install casadi``);
+4. the first call in a fresh process with an empty numba cache (compiles every kernel);
+5. horizon scaling on task 2's weights: 10^3, 10^4, 10^5 steps at dt = 0.01 s.
 """
 
 from __future__ import annotations
@@ -22,6 +30,9 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
+from quadmj import lqr
 from quadmj.runs import solve_task
 from quadmj.tasks import get_task
 
@@ -34,7 +45,7 @@ t1 = time.perf_counter()
 problem, res = solve_task(get_task({task!r}))
 t2 = time.perf_counter()
 print(json.dumps({{"import_s": t1 - t0, "first_solve_s": t2 - t1, "total_s": t2 - t0,
-                   "cost": res.cost}}))
+                   "solve_time_s": res.solve_time_s, "cost": res.cost}}))
 """
 
 
@@ -55,13 +66,119 @@ def fresh_process(task: str, cache_dir: str | None = None) -> dict:
     return out
 
 
+def median_fresh(task: str, repeats: int) -> dict:
+    runs = [fresh_process(task) for _ in range(repeats)]
+    return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+
+
 def warm(task, repeats: int) -> tuple[float, object]:
-    solve_task(task)  # compile / load kernels
+    solve_task(task)  # kernels loaded, caches warm
     times = []
     for _ in range(repeats):
         _, res = solve_task(task)
         times.append(res.solve_time_s)
     return statistics.median(times), res
+
+
+def riccati_table(repeats: int) -> None:
+    problem = get_task("2").problem()
+    model, cost = problem.model, problem.cost
+    X = model.rollout(problem.x0, problem.U0)
+    A, B = model.linearize(X, problem.U0)
+    q, r, qT = cost.gradients(X, problem.U0)
+    T = len(problem.U0)
+    out = [np.empty((T, 2, 8)), np.empty((T, 2)), np.empty((T + 1, 8, 8)), np.empty((T + 1, 8))]
+    Q1, R1, S1 = cost.Q[None], cost.R[None], np.zeros((1, 2, 8))
+    kernels = {
+        "structured 8x2 (quadmj default)": (lqr.riccati_into_8x2, model.structure),
+        "generic dense": (lqr.riccati_into, lqr.Structure.dense(8, 2)),
+    }
+    times: dict[str, list[float]] = {k: [] for k in kernels}
+    for kernel, st in kernels.values():
+        kernel(A, B, *st, Q1, R1, S1, q, r, cost.QT, qT, *out)
+    for _ in range(repeats):
+        for name, (kernel, st) in kernels.items():
+            t0 = time.perf_counter()
+            kernel(A, B, *st, Q1, R1, S1, q, r, cost.QT, qT, *out)
+            times[name].append(time.perf_counter() - t0)
+    print("| Riccati kernel | one pass, 2999 stages [ms] |")
+    print("|---|---|")
+    for name, ts in times.items():
+        print(f"| {name} | {statistics.median(ts) * 1e3:.2f} |")
+
+
+def casadi_solver(task):
+    """IPOPT on the task's problem: Euler steps as equality constraints (simultaneous)."""
+    import casadi as ca
+
+    problem = task.problem()
+    p = task.params
+    cost, TT = problem.cost, task.TT
+    x, u = ca.SX.sym("x", 8), ca.SX.sym("u", 2)
+    rho = p.m / p.M
+    st, ct, sa, ca_ = ca.sin(x[3]), ca.cos(x[3]), ca.sin(x[2]), ca.cos(x[2])
+    phi = 2 * x[2] - x[3]
+    g4 = st + 0.5 * rho * (st - ca.sin(phi))
+    g5 = ct + 0.5 * rho * (ct - ca.cos(phi))
+    S, w = p.M + p.m, x[6]
+    f = ca.vertcat(
+        x[4],
+        x[5],
+        x[6],
+        x[7],
+        (p.m * p.L * w * w * sa - u[0] * g4) / S,
+        (-p.m * p.L * w * w * ca_ + u[0] * g5 - S * p.g) / S,
+        -u[0] * ca.sin(x[2] - x[3]) / (p.M * p.L),
+        p.l * u[1] / p.J,
+    )
+    F = ca.Function("F", [x, u], [x + task.dt * f]).map(TT - 1)
+    Xv, Uv = ca.MX.sym("X", 8, TT), ca.MX.sym("U", 2, TT - 1)
+    ex = Xv - problem.reference.x.T
+    eu = Uv - problem.reference.u.T
+    J = 0.5 * (
+        ca.sum2(ca.sum1(ex[:, :-1] * ca.mtimes(cost.Q, ex[:, :-1])))
+        + ca.sum2(ca.sum1(eu * ca.mtimes(cost.R, eu)))
+        + ca.mtimes(ex[:, -1].T, ca.mtimes(cost.QT, ex[:, -1]))
+    )
+    g = ca.vertcat(ca.vec(Xv[:, 0] - problem.x0), ca.vec(Xv[:, 1:] - F(Xv[:, :-1], Uv)))
+    z = ca.vertcat(ca.vec(Xv), ca.vec(Uv))
+    opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.tol": 1e-10, "ipopt.sb": "yes"}
+    solver = ca.nlpsol("ipopt", "ipopt", {"x": z, "f": J, "g": g}, opts)
+    X0 = problem.model.rollout(problem.x0, problem.U0)
+    z0 = np.concatenate([X0.T.ravel(order="F"), problem.U0.T.ravel(order="F")])
+
+    def run():
+        t0 = time.perf_counter()
+        sol = solver(x0=z0, lbg=0, ubg=0)
+        return time.perf_counter() - t0, float(sol["f"]), solver.stats()["return_status"]
+
+    return run
+
+
+def casadi_table(repeats: int) -> None:
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        print("casadi is not installed (pip install casadi): table skipped")
+        return
+    print("| task | Newton warm [ms] | CasADi + IPOPT [ms] | ratio | Newton cost | IPOPT cost |")
+    print("|---|---|---|---|---|---|")
+    for name in ("1", "2"):
+        task = get_task(name)
+        ipopt = casadi_solver(task)
+        ipopt()
+        solve_task(task)
+        tn, ti = [], []
+        for _ in range(repeats):
+            _, res = solve_task(task)
+            tn.append(res.solve_time_s)
+            t, J, status = ipopt()
+            ti.append(t)
+        n, i = statistics.median(tn), statistics.median(ti)
+        print(
+            f"| {name} | {n * 1e3:.1f} | {i * 1e3:.0f} ({status}) | {i / n:.0f}x | "
+            f"{res.cost:.10g} | {J:.10g} |"
+        )
 
 
 def main() -> None:
@@ -73,19 +190,30 @@ def main() -> None:
     print("## Newton per task (warm = median of", repeats, "solves in one process)\n")
     print(
         "| task | method | iterations | cost | warm solve [ms] | per iteration [ms] "
-        "| fresh process: import + first solve [s] |"
+        "| fresh process: import + first solve [s] (first solve - warm [ms]) |"
     )
     print("|---|---|---|---|---|---|---|")
     for name in ("1", "2", "doubles"):
         for method in ("regularized", "exact"):
             task = get_task(name, {"newton.method": method})
             t, res = warm(task, repeats)
-            fresh = fresh_process(name) if method == "regularized" else None
-            fresh_txt = f"{fresh['import_s']:.2f} + {fresh['first_solve_s']:.2f}" if fresh else ""
+            fresh = median_fresh(name, 3 if args.quick else 5) if method == "regularized" else None
+            fresh_txt = (
+                f"{fresh['import_s']:.2f} + {fresh['first_solve_s']:.3f} "
+                f"({(fresh['first_solve_s'] - t) * 1e3:+.0f})"
+                if fresh
+                else ""
+            )
             print(
                 f"| {name} | {method} | {res.iterations} | {res.cost:.10g} | {t * 1e3:.1f} | "
                 f"{t / max(len(res.log), 1) * 1e3:.2f} | {fresh_txt} |"
             )
+
+    print("\n## One Riccati pass (task 2, median of", 4 * repeats, "interleaved)\n")
+    riccati_table(4 * repeats)
+
+    print("\n## CasADi + IPOPT in the same process (median of", 3 if args.quick else 5, ")\n")
+    casadi_table(3 if args.quick else 5)
 
     print("\n## First call with an empty numba cache (compiles every kernel)\n")
     with tempfile.TemporaryDirectory() as cache:

@@ -16,35 +16,10 @@ import dataclasses
 
 import numpy as np
 
+from quadmj.checks import weight_matrix
 from quadmj.errors import InputError
 
 __all__ = ["TrackingCost", "weight_matrix"]
-
-
-def weight_matrix(W, n: int, name: str, *, definite: bool) -> np.ndarray:
-    """A symmetric weight [n, n] from a diagonal [n] or a full matrix [n, n].
-
-    ``definite``: require positive definite (else positive semi-definite).
-    """
-    W = np.asarray(W, dtype=np.float64)
-    if W.shape == (n,):
-        W = np.diag(W)
-    if W.shape != (n, n):
-        raise InputError(f"{name} must be a diagonal [{n}] or a matrix [{n}, {n}], got {W.shape}")
-    if not np.all(np.isfinite(W)):
-        raise InputError(f"{name} must be finite")
-    if not np.allclose(W, W.T, rtol=1e-12, atol=1e-12 * max(np.max(np.abs(W)), 1.0)):
-        raise InputError(f"{name} must be symmetric")
-    W = 0.5 * (W + W.T)
-    lo = float(np.min(np.linalg.eigvalsh(W)))
-    scale = max(float(np.max(np.abs(W))), 1e-300)
-    if definite and lo <= 1e-14 * scale:
-        raise InputError(f"{name} must be positive definite, its smallest eigenvalue is {lo:g}")
-    if not definite and lo < -1e-12 * scale:
-        raise InputError(
-            f"{name} must be positive semi-definite, its smallest eigenvalue is {lo:g}"
-        )
-    return np.ascontiguousarray(W)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -39,14 +39,28 @@ import functools
 import numba
 import numpy as np
 
+from quadmj.checks import (
+    INPUT_NAMES,
+    INPUT_UNITS,
+    NU,
+    NX,
+    STATE_NAMES,
+    STATE_UNITS,
+    check_dt,
+)
+from quadmj.checks import float_array as as_float_array
 from quadmj.errors import InputError
 from quadmj.params import Params
 
 __all__ = [
     "INPUT_NAMES",
+    "INPUT_UNITS",
     "NU",
     "NX",
     "STATE_NAMES",
+    "STATE_UNITS",
+    "as_float_array",
+    "check_dt",
     "continuous_jacobians",
     "dynamics",
     "dynamics_hessian",
@@ -55,13 +69,8 @@ __all__ = [
     "step",
 ]
 
-NX = 8
-NU = 2
-STATE_NAMES = ("xp", "yp", "alpha", "theta", "vx", "vy", "w_alpha", "w_theta")
-STATE_UNITS = ("m", "m", "rad", "rad", "m/s", "m/s", "rad/s", "rad/s")
-INPUT_NAMES = ("Fs", "Fd")
-INPUT_UNITS = ("N", "N")
-
+# NX, NU, the names and units, as_float_array and check_dt live in quadmj.checks (numpy
+# only) and are re-exported here.
 _DEFAULT_PARAMS = Params()
 
 # Where the Euler step's Jacobians can be nonzero: A - I = dt df/dx and B = dt df/du, as
@@ -275,26 +284,6 @@ def rollout_into(x0, U, p, dt, X):
 # ----------------------------------------------------------------------------------------
 
 
-def as_float_array(value, name: str, trailing: tuple[int, ...], meaning: str) -> np.ndarray:
-    """``value`` as a C-contiguous float64 array whose trailing shape is ``trailing``.
-
-    Raises InputError (a ValueError) naming ``name`` when the shape is wrong or a value is
-    not finite.
-    """
-    try:
-        arr = np.ascontiguousarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} must be a numeric array ({meaning}): {exc}") from None
-    k = len(trailing)
-    if arr.ndim < k or arr.shape[arr.ndim - k :] != trailing:
-        want = "[..., " + ", ".join(map(str, trailing)) + "]"
-        raise InputError(f"{name} must have shape {want} ({meaning}), got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        bad = np.argwhere(~np.isfinite(arr))[0]
-        raise InputError(f"{name} must be finite, got {arr[tuple(bad)]} at index {tuple(bad)}")
-    return arr
-
-
 def _states_inputs(x, u) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
     x = as_float_array(x, "x", (NX,), "state [xp, yp, alpha, theta, vx, vy, w_alpha, w_theta]")
     u = as_float_array(u, "u", (NU,), "input [Fs, Fd]")
@@ -312,17 +301,6 @@ def _param_array(params: Params | None) -> np.ndarray:
     if not isinstance(params, Params):
         raise TypeError(f"params must be a quadmj.Params, got {type(params).__name__}")
     return params.as_array()
-
-
-def check_dt(dt: float) -> float:
-    """``dt`` as a positive finite float, else ValueError."""
-    try:
-        dt = float(dt)
-    except (TypeError, ValueError):
-        raise InputError(f"dt must be a positive number of seconds, got {dt!r}") from None
-    if not np.isfinite(dt) or dt <= 0:
-        raise InputError(f"dt must be a positive number of seconds, got {dt!r}")
-    return dt
 
 
 def dynamics(x, u, *, params: Params | None = None) -> np.ndarray:

@@ -40,6 +40,7 @@ from collections.abc import Callable
 import numpy as np
 
 from quadmj import lqr
+from quadmj.checks import is_int, is_real
 from quadmj.cost import TrackingCost
 from quadmj.discrete import DiscreteModel
 from quadmj.errors import InputError
@@ -106,18 +107,18 @@ class NewtonOptions:
 
         check(
             "max_iterations",
-            _is_int(self.max_iterations) and self.max_iterations >= 0,
+            is_int(self.max_iterations) and self.max_iterations >= 0,
             "an int >= 0",
         )
-        check("rtol", _is_num(self.rtol) and self.rtol >= 0, "a number >= 0")
-        check("armijo_c", _is_num(self.armijo_c) and 0 < self.armijo_c < 1, "in (0, 1)")
-        check("armijo_beta", _is_num(self.armijo_beta) and 0 < self.armijo_beta < 1, "in (0, 1)")
-        check("gamma0", _is_num(self.gamma0) and self.gamma0 > 0, "positive")
-        check("max_trials", _is_int(self.max_trials) and self.max_trials >= 1, "an int >= 1")
+        check("rtol", is_real(self.rtol) and self.rtol >= 0, "a number >= 0")
+        check("armijo_c", is_real(self.armijo_c) and 0 < self.armijo_c < 1, "in (0, 1)")
+        check("armijo_beta", is_real(self.armijo_beta) and 0 < self.armijo_beta < 1, "in (0, 1)")
+        check("gamma0", is_real(self.gamma0) and self.gamma0 > 0, "positive")
+        check("max_trials", is_int(self.max_trials) and self.max_trials >= 1, "an int >= 1")
         check("method", self.method in METHODS, f"one of {METHODS}")
         check(
             "armijo_samples",
-            _is_int(self.armijo_samples) and self.armijo_samples >= 0,
+            is_int(self.armijo_samples) and self.armijo_samples >= 0,
             "an int >= 0",
         )
         if self.store_iterates != "all":
@@ -141,14 +142,6 @@ class NewtonOptions:
 
     def replace(self, **changes) -> NewtonOptions:
         return dataclasses.replace(self, **changes)
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-
-
-def _is_num(v) -> bool:
-    return isinstance(v, (int, float, np.floating)) and not isinstance(v, bool) and np.isfinite(v)
 
 
 @dataclasses.dataclass(frozen=True)

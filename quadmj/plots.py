@@ -23,8 +23,8 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from quadmj.checks import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 from quadmj.io import atomic_path
-from quadmj.model import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 
 __all__ = [
     "plot_armijo",

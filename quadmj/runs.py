@@ -556,6 +556,8 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
             model=plant_model,
             x_ref=hold_last(run.problem.reference.x, n),
             x_opt=cl.x_opt,
+            u=cl.u,
+            rotor_max=getattr(run.task.params, "rotor_max", None),  # Params.rotor_max (#8)
             labels=_labels(cl.controller, cl.plant, run.settings),
             options=options or render.VideoOptions(),
             progress=tick if progress else None,

@@ -24,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
+from quadmj.checks import NU, NX, check_dt, diagonal_weights, float_tuple
 from quadmj.cost import TrackingCost
 from quadmj.discrete import EulerQuadrotor
 from quadmj.equilibria import hover
 from quadmj.errors import InputError
-from quadmj.model import check_dt
 from quadmj.newton import NewtonOptions, quasi_static_guess
 from quadmj.params import Params
 from quadmj.reference import REFERENCE_KINDS, VELOCITY_MODES, Reference, build_reference
@@ -90,18 +90,11 @@ class Task:
                 f"duration / dt gives only {self.TT} samples (duration={self.duration}, "
                 f"dt={self.dt}); at least 6 are needed"
             )
-        for name, size in (("start", 2), ("end", 2), ("Q", 8), ("R", 2), ("QT", 8)):
-            value = tuple(float(v) for v in np.ravel(getattr(self, name)))
-            if len(value) != size or not all(np.isfinite(value)):
-                raise InputError(
-                    f"{name} must be {size} finite numbers, got {getattr(self, name)!r}"
-                )
+        for name in ("start", "end"):
+            object.__setattr__(self, name, float_tuple(getattr(self, name), name, 2))
+        for name, size in (("Q", NX), ("R", NU), ("QT", NX)):
+            value = diagonal_weights(getattr(self, name), name, size, positive=name == "R")
             object.__setattr__(self, name, value)
-        for name in ("Q", "QT"):
-            if min(getattr(self, name)) < 0:
-                raise InputError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if min(self.R) <= 0:
-            raise InputError(f"R must be > 0, got {self.R}")
 
     @property
     def TT(self) -> int:

@@ -36,7 +36,7 @@ import dataclasses
 import numpy as np
 
 from quadmj import lqr
-from quadmj.cost import weight_matrix
+from quadmj.checks import diagonal_weights, weight_matrix
 from quadmj.discrete import EulerQuadrotor
 from quadmj.errors import InputError
 from quadmj.model import NU, NX, as_float_array, check_dt
@@ -59,14 +59,8 @@ class TrackingWeights:
 
     def __post_init__(self) -> None:
         for name, size in (("Q", NX), ("R", NU), ("QT", NX), ("Qi", 2)):
-            value = tuple(float(v) for v in np.ravel(getattr(self, name)))
-            if len(value) != size or not all(np.isfinite(value)) or min(value) < 0:
-                raise InputError(
-                    f"{name} must be {size} finite numbers >= 0, got {getattr(self, name)!r}"
-                )
+            value = diagonal_weights(getattr(self, name), name, size, positive=name == "R")
             object.__setattr__(self, name, value)
-        if min(self.R) <= 0:
-            raise InputError(f"R must be > 0, got {self.R}")
 
     @classmethod
     def from_task(cls, task, *, Qi: tuple[float, float] | None = None) -> TrackingWeights:

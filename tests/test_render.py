@@ -20,6 +20,8 @@ import pytest
 
 from quadmj import render
 from quadmj.errors import InputError
+from quadmj.render import backend, scene
+from quadmj.render import video as render_video_module
 from quadmj.twin import load_model, load_spec
 from quadmj.variants import Mismatch, make_variant
 
@@ -208,13 +210,13 @@ def test_bad_output_paths(tmp_path, monkeypatch):
     with pytest.raises(InputError, match=r"is a directory"):
         render.render_video(tmp_path / "dir.mp4", X, t=T, options=SMALL)
     # Permissions do not bind root, so the "not writable" branch is forced here.
-    monkeypatch.setattr(render.os, "access", lambda *args, **kwargs: False)
+    monkeypatch.setattr(render_video_module.os, "access", lambda *args, **kwargs: False)
     with pytest.raises(InputError, match=r"output directory .* is not writable"):
         render.render_video(tmp_path / "a.mp4", X, t=T, options=SMALL)
 
 
 def test_no_opengl_raises_render_unavailable(monkeypatch):
-    monkeypatch.setattr(render, "_gl_status", (False, "no DISPLAY, no usable EGL"))
+    monkeypatch.setattr(backend, "_gl_status", (False, "no DISPLAY, no usable EGL"))
     with pytest.raises(render.RenderUnavailable) as err:
         render.render_frames(X, t=T, options=SMALL)
     message = str(err.value)
@@ -404,15 +406,15 @@ def test_paths_and_target_marker_are_drawn(twin_model):
     plain = one_frame(x[:1], t=t[:1], options=opts, model=twin_model)
     kw = {"options": opts, "model": twin_model}
     drawn = next(iter(render.render_frames(x, t=t, x_ref=hover(t, target), x_opt=x, **kw)))
-    assert colour_pixels(plain, render._RGBA_REF).size == 0
-    assert colour_pixels(plain, render._RGBA_OPT).size == 0
+    assert colour_pixels(plain, scene._RGBA_REF).size == 0
+    assert colour_pixels(plain, scene._RGBA_OPT).size == 0
     # The reference is a point: its only magenta is the marker ring, centred on the target.
-    ring = colour_pixels(drawn, render._RGBA_REF)
+    ring = colour_pixels(drawn, scene._RGBA_REF)
     assert len(ring) > 20
     col, row = project(twin_model, "side", [target[0], 0.0, target[1]], 320, 240)[0]
     assert abs(ring[:, 1].mean() - col) < 2 and abs(ring[:, 0].mean() - row) < 2
     # The optimal path runs along the whole flight: green from its start to its end.
-    green = colour_pixels(drawn, render._RGBA_OPT)
+    green = colour_pixels(drawn, scene._RGBA_OPT)
     ends = project(twin_model, "side", [[0.0, 0.0, 0.0], [1.0, 0.0, 0.5]], 320, 240)
     assert green[:, 1].min() < ends[0, 0] + 4 and green[:, 1].max() > ends[1, 0] - 4
 
@@ -517,7 +519,7 @@ def test_inset_is_a_bordered_close_up_that_changes_nothing_else(twin_model):
     outside[top : bottom + 1, left : right + 1] = False
     np.testing.assert_array_equal(on[outside], off[outside])
     border = np.concatenate([on[top, left : right + 1], on[top : bottom + 1, left]])
-    assert np.all(np.abs(border.astype(int) - np.array(render._RGBA_BORDER[:3]) * 255) <= 2)
+    assert np.all(np.abs(border.astype(int) - np.array(scene._RGBA_BORDER[:3]) * 255) <= 2)
 
 
 @pytest.mark.gl
@@ -596,7 +598,7 @@ def test_inset_shows_target_rings_but_not_paths(twin_model):
         next(iter(render.render_frames(x, options=dataclasses.replace(BARE, inset=False), **kw))),
     )
     inset = (slice(top, bottom + 1), slice(left, right + 1))
-    green = colour_pixels(shown[inset], render._RGBA_OPT)
+    green = colour_pixels(shown[inset], scene._RGBA_OPT)
     assert len(green) > 20  # the optimal target's ring, around the drone
     # The ring is centred on the drone (x_opt = x) and the path is not drawn: every green
     # pixel lies within the ring's radius (0.03 m, ~7 px here) of its centre.
@@ -651,7 +653,7 @@ def test_side_by_side_panels_each_get_their_own_inset(tmp_path, monkeypatch):
         frames.extend(frame_iter)
         return path
 
-    monkeypatch.setattr(render, "write_video", capture)
+    monkeypatch.setattr(render.frames, "write_video", capture)
     render.render_side_by_side(tmp_path / "sbs.mp4", runs, options=opts)
     assert len(frames) == 4
     for i, run in enumerate(runs):
@@ -667,3 +669,55 @@ def test_side_by_side_panels_each_get_their_own_inset(tmp_path, monkeypatch):
             np.testing.assert_array_equal(panel, single)  # the panel is the flight's own frame
         top, left, bottom, right = changed_box(panels[0], no_inset)  # with its inset
         assert bottom > 240 - 12 and right - left + 1 == 96 + 2
+
+
+# ----------------------------------------------------------------------------------------
+# Saturated rotors and the verdict (issue #8)
+# ----------------------------------------------------------------------------------------
+
+
+def test_inputs_and_rotor_limit_are_checked():
+    t, x = flight(duration=0.2)
+    with pytest.raises(InputError, match=r"u must be the applied inputs \[N-1, 2\]"):
+        render.render_frames(x, t=t, u=np.zeros((3, 2)), options=SMALL)
+    with pytest.raises(InputError, match="rotor_max must be a positive thrust"):
+        render.render_frames(x, t=t, u=np.zeros((len(t) - 1, 2)), rotor_max=-1.0, options=SMALL)
+
+
+@pytest.mark.gl
+@requires_gl
+def test_a_saturated_rotor_is_red_in_the_decoded_video(tmp_path):
+    """Left rotor thrust Fl = (Fs - Fd) / 2 at 0 in the second half only: red pixels appear
+    then, left of the drone's centre (the track camera keeps the drone mid-frame)."""
+    t = np.arange(0.0, 1.0 + 1e-9, 0.01)
+    x = hover(t, (0.5, 0.3))
+    u = np.tile([0.667, 0.0], (len(t) - 1, 1))  # Fl = Fr = 0.33 N
+    u[len(u) // 2 :, 1] = 0.667  # Fl = 0, Fr = 0.667 N
+    opts = render.VideoOptions(
+        width=320, height=240, fps=10.0, camera="track", show_paths=False, overlay=False
+    )
+    path = render.render_video(tmp_path / "sat.mp4", x, t=t, u=u, rotor_max=1.0, options=opts)
+    frames = decode(path)
+    red = scene._RGBA_SATURATED
+    assert colour_pixels(frames[0], red, tol=60).size == 0
+    last = colour_pixels(frames[-1], red, tol=60)
+    assert len(last) > 20
+    assert np.all(last[:, 1] < 160)  # the left rotor only
+    unlimited = next(iter(render.render_frames(x, t=t, u=u, options=opts)))  # no rotor_max
+    late = list(render.render_frames(x, t=t, u=u, options=opts))[-1]
+    assert colour_pixels(unlimited, red).size == 0 and colour_pixels(late, red).size == 0
+
+
+@pytest.mark.gl
+@requires_gl
+def test_the_verdict_is_coloured_in_the_overlay():
+    from quadmj.render.overlay import RGB_BAD, RGB_GOOD
+
+    t, x = flight(duration=0.1)
+    opts = render.VideoOptions(width=320, height=240, fps=10.0, inset=False, show_paths=False)
+    good = next(iter(render.render_frames(x, t=t, labels={"verdict": "tracked"}, options=opts)))
+    bad = next(iter(render.render_frames(x, t=t, labels={"verdict": "diverged"}, options=opts)))
+    box = (slice(0, 80), slice(0, 200))  # the text box, top left
+    assert colour_pixels(good[box], RGB_GOOD, tol=30).size > 0
+    assert colour_pixels(good[box], RGB_BAD, tol=30).size == 0
+    assert colour_pixels(bad[box], RGB_BAD, tol=30).size > 0

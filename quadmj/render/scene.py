@@ -1,0 +1,513 @@
+"""One panel of a video: the MuJoCo scene of a flight at each frame time, with its paths.
+
+Notation (see ``quadmj.model``): x = [xp, yp, alpha, theta, vx, vy, w_alpha, w_theta] [8];
+a flight is X: [N, 8] at sample times t: [N] (s, strictly increasing). The report's plane is
+MuJoCo's x-z plane: the drone sits at world (xp, y0, yp) and the load at
+(xp + L sin(alpha), y0, yp - L cos(alpha)), with y0 and L read from the model.
+
+A frame is the view of ``VideoOptions.camera`` with the paths, then (``VideoOptions.inset``)
+a close-up of the drone and load from the model's ``track`` camera in a bordered rectangle
+at the bottom, then the overlay (``quadmj.render.overlay``), all drawn in one GL pass.
+With the applied inputs u and the rotor limit, a rotor whose thrust
+(Fl, Fr) = ((Fs - Fd) / 2, (Fs + Fd) / 2) is within 1e-6 N of 0 or of the limit (or beyond)
+is drawn red in that frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from quadmj.errors import InputError
+from quadmj.render.backend import Canvas
+from quadmj.render.options import VideoOptions, frame_times
+from quadmj.render.overlay import Overlay, inset_rect
+
+if TYPE_CHECKING:
+    import mujoco
+
+__all__ = ["Panel", "resolve_model"]
+
+# Okabe-Ito-like colours that stand out on the sky and the grey floor (RGBA, float32).
+_RGBA_REF = np.array([0.80, 0.18, 0.52, 1.0], np.float32)  # reference: magenta
+_RGBA_OPT = np.array([0.00, 0.62, 0.45, 1.0], np.float32)  # optimal: bluish green
+_RGBA_FLOWN = np.array([0.10, 0.35, 0.75, 1.0], np.float32)  # flown trail: blue
+_RGBA_LINK = np.array([0.25, 0.25, 0.28, 1.0], np.float32)
+_LOAD_FADE = 0.45  # load paths: the drone path's colour mixed with white, and thinner
+_BACKDROP_RGB = np.array([0.78, 0.86, 0.945])  # the shipped skybox's colour in the side view
+_RGBA_BORDER = (0.10, 0.12, 0.16, 1.0)  # the inset's frame: the overlay boxes' colour, opaque
+_RGBA_SATURATED = np.array([0.90, 0.10, 0.10, 1.0], np.float32)  # a rotor at 0 or its limit
+_INSET_CAMERA = "track"
+_ZERO3, _EYE9 = np.zeros(3), np.eye(3).ravel()
+
+
+def _circle(n: int) -> np.ndarray:
+    """A closed n-gon of radius 1 in the x-z plane, [n + 1, 3]."""
+    a = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    return np.column_stack([np.cos(a), np.zeros_like(a), np.sin(a)])
+
+
+_CIRCLE = _circle(16)  # target rings in the frame (~11 px radius at 640 x 480)
+# In the close-up (~21 px): within 0.7 px of a circle; every segment is a draw call.
+_CIRCLE_INSET = _circle(12)
+
+
+def _lighter(rgba: np.ndarray, fade: float) -> np.ndarray:
+    """rgba mixed with white by fade (opaque: transparency would need a sorted scene)."""
+    out = rgba.copy()
+    out[:3] = rgba[:3] + fade * (1.0 - rgba[:3])
+    return out
+
+
+def _interp(t: np.ndarray, x: np.ndarray, tq: np.ndarray) -> np.ndarray:
+    """States [K, 8] at times tq [K], linear between samples (t [N], x [N, 8])."""
+    if x.shape[0] == 1:
+        return np.repeat(x, tq.size, axis=0)
+    return np.column_stack([np.interp(tq, t, x[:, j]) for j in range(x.shape[1])])
+
+
+def _simplify(points: np.ndarray, tol: float, max_points: int) -> np.ndarray:
+    """Indices of a polyline [P, 3] kept by Ramer-Douglas-Peucker with tolerance tol [m]."""
+    n = points.shape[0]
+    if n <= 2:
+        return np.arange(n)
+    keep = np.zeros(n, bool)
+    keep[[0, n - 1]] = True
+    stack = [(0, n - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j <= i + 1:
+            continue
+        a, b = points[i], points[j]
+        seg = b - a
+        rel = points[i + 1 : j] - a
+        den = float(seg @ seg)
+        if den > 0:
+            s = np.clip(rel @ seg / den, 0.0, 1.0)
+            d = np.linalg.norm(rel - s[:, None] * seg, axis=1)
+        else:
+            d = np.linalg.norm(rel, axis=1)
+        k = int(np.argmax(d))
+        if d[k] > tol:
+            m = i + 1 + k
+            keep[m] = True
+            stack += [(i, m), (m, j)]
+    idx = np.flatnonzero(keep)
+    if idx.size > max_points:  # noisy data: thin out evenly, keeping both ends
+        idx = idx[np.unique(np.linspace(0, idx.size - 1, max_points).round().astype(int))]
+    return idx
+
+
+SATURATION_TOL = 1e-6  # N: a rotor thrust this close to 0 or to the limit is saturated
+
+
+def _saturation(t, u, rotor_max, times) -> np.ndarray | None:
+    """[frames, 2] bool: rotor (left, right) saturated at each frame time (the input held
+    from its sample time to the next); None without u or rotor_max."""
+    if u is None or rotor_max is None:
+        return None
+    f = np.column_stack([(u[:, 0] - u[:, 1]) / 2, (u[:, 0] + u[:, 1]) / 2])  # (Fl, Fr)
+    sat = (f <= SATURATION_TOL) | (f >= rotor_max - SATURATION_TOL)
+    k = np.clip(np.searchsorted(t, times, side="right") - 1, 0, len(u) - 1)
+    return sat[k]
+
+
+def _rotor_geoms(model, twin) -> dict[int, int]:
+    """{geom id: 0 (left) or 1 (right)}: per actuator, the geom named like its site, else
+    the drone's geom nearest to that site (the rotor disc)."""
+    import mujoco
+
+    out = {}
+    for side, act in enumerate(twin.ctrl_ids):
+        site = int(model.actuator_trnid[act, 0])
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_SITE, site) or ""
+        gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name) if name else -1
+        if gid < 0:
+            body = model.site_bodyid[site]
+            cand = np.flatnonzero(model.geom_bodyid == body)
+            if cand.size == 0:
+                continue
+            d = np.linalg.norm(model.geom_pos[cand] - model.site_pos[site], axis=1)
+            gid = int(cand[np.argmin(d)])
+        out[int(gid)] = side
+    return out
+
+
+@dataclasses.dataclass
+class _Path:
+    points: np.ndarray  # [P, 3] world
+    rgba: np.ndarray  # [4] float32
+    width: float  # px
+    times: np.ndarray | None = None  # [P] for the flown trail, drawn up to the current time
+
+
+class Panel:
+    """Renders one flight with one model; frames at times t[0] + k / fps, held at the end."""
+
+    _PATH_TOL = 2.5e-3  # m, polyline simplification tolerance (~0.6 px at 640 px)
+    _MAX_PATH_POINTS = 300
+    # Offsets along world y [m] (the camera looks along +y) so that overlapping lines have a
+    # fixed order (flown trail in front of optimal in front of reference); the link line and
+    # the target rings are moved towards the camera along their rays (no parallax) so that
+    # they lie in front of the drone's geoms.
+    _Y_REF, _Y_OPT, _Y_FLOWN = 0.006, 0.003, -0.002
+    _LINK_Y = 0.004
+    _RING_Y = 0.03
+    # In the close-up the rings go behind the load's plane instead (the drone occludes them
+    # and stays readable: it is large there), and the link line just in front of it.
+    _INSET_RING_Y = -0.03
+    _INSET_LINK_Y = 0.002
+    _BACKDROP_EMISSION = 20.0  # makes the backdrop's colour ~95 % emission, ~5 % lighting
+
+    def __init__(
+        self, model, x, t, x_ref, x_opt, labels, options: VideoOptions, u=None, rotor_max=None
+    ) -> None:
+        import mujoco
+
+        from quadmj.twin import TwinMap
+
+        self.mj = mujoco
+        self.model = model
+        self.options = options
+        self.cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, options.camera)
+        self.twin = TwinMap(model)
+        self.data = mujoco.MjData(model)
+        self.x, self.t, self.x_ref, self.x_opt = x, t, x_ref, x_opt
+        self.labels = labels
+        self.times = frame_times(t, options.fps)
+        self.xs = _interp(t, x, self.times)
+        self.xs_ref = _interp(t, x_ref, self.times) if x_ref is not None else None
+        self.xs_opt = _interp(t, x_opt, self.times) if x_opt is not None else None
+        target = self.xs_opt if self.xs_opt is not None else self.xs_ref
+        self.error = None if target is None else np.hypot(*(self.xs[:, :2] - target[:, :2]).T)
+        self.error_name = "opt" if self.xs_opt is not None else "ref"
+        self.saturated = _saturation(t, u, rotor_max, self.times)  # [frames, 2] or None
+        self.rotor_geoms = _rotor_geoms(model, self.twin) if self.saturated is not None else ()
+
+        # Geometry of the report's plane in this model, at qpos0.
+        mujoco.mj_kinematics(model, self.data)
+        anchor = self.data.xanchor[self.twin.joint_ids[2]]
+        self.link = float(np.linalg.norm(self.data.xipos[self.twin.load_body] - anchor))
+        self.y0 = float(self.data.xpos[self.twin.drone_body][1])
+        self.anchor_offset = anchor - self.data.xpos[self.twin.drone_body]
+
+        self.line_w = max(1.0, round(5.0 * options.width / 640.0) / 2)  # 2.5 px at 640
+        self.paths = self._build_paths() if options.show_paths else []
+
+        self.camera = mujoco.MjvCamera()
+        self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.camera.fixedcamid = self.cam
+        self.option = mujoco.MjvOption()
+        self.option.sitegroup[:] = 0  # the rotor sites are for actuators, not for show
+        n_user = sum(p.points.shape[0] for p in self.paths) + 2 * _CIRCLE.shape[0] + 8
+        self.scene = mujoco.MjvScene(model, maxgeom=model.ngeom + n_user + 100)
+        self.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = options.skybox
+        self._set_costly_flags(options.shadows, options.reflection)
+        self.canvas = Canvas(model, options.width, options.height, samples=options.antialias)
+        try:
+            self.backdrop_rgba = None if options.skybox else self._calibrate_backdrop()
+            self.overlay = Overlay(self.canvas, self._legend_entries() if options.overlay else [])
+            self._setup_inset()
+        except BaseException:
+            self.canvas.close()
+            raise
+
+    # -- construction ---------------------------------------------------------------------
+    def _set_costly_flags(self, shadows: bool, reflection: bool) -> None:
+        """Shadows and reflections: each one more pass over the scene."""
+        flags = self.scene.flags
+        flags[self.mj.mjtRndFlag.mjRND_SHADOW] = shadows
+        flags[self.mj.mjtRndFlag.mjRND_REFLECTION] = reflection
+
+    def _setup_inset(self) -> None:
+        """The close-up's camera and rectangles (``self.inset_cam`` = -1: no inset)."""
+        mujoco, options = self.mj, self.options
+        self.inset_cam = -1
+        if not options.inset or options.camera == _INSET_CAMERA:
+            return
+        self.inset_cam = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, _INSET_CAMERA)
+        if self.inset_cam < 0:  # a model without the camera: no inset (documented)
+            return
+        self.inset_camera = mujoco.MjvCamera()
+        self.inset_camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self.inset_camera.fixedcamid = self.inset_cam
+        rect = inset_rect(
+            options.width,
+            options.height,
+            scale=options.inset_scale,
+            pad=self.overlay.pad,
+            legend_width=self.overlay.legend_width(),
+        )
+        if rect is None:  # a frame too narrow for it: no inset
+            self.inset_cam = -1
+            return
+        *box, self.inset_border = rect
+        self.inset_rect = mujoco.MjrRect(*box)  # border included
+        # The link rod: capsules and cylinders of the load body thinner than L / 20, drawn
+        # as the link line instead (see _render_inset).
+        model = self.model
+        rods = (model.geom_bodyid == self.twin.load_body) & np.isin(
+            model.geom_type, [mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER]
+        )
+        self.inset_rods = {
+            int(i) for i in np.flatnonzero(rods & (model.geom_size[:, 0] < self.link / 20))
+        }
+
+    def _world(self, xs: np.ndarray, load: bool, dy: float = 0.0) -> np.ndarray:
+        """World points [K, 3] of the drone (or the load) for states xs [K, 8], y + dy."""
+        px, pz = xs[:, 0], xs[:, 1]
+        if load:
+            px = px + self.anchor_offset[0] + self.link * np.sin(xs[:, 2])
+            pz = pz + self.anchor_offset[2] - self.link * np.cos(xs[:, 2])
+        return np.column_stack([px, np.full_like(px, self.y0 + dy), pz])
+
+    def _polyline(self, xs, load: bool, dy: float, rgba, width: float, times=None) -> _Path:
+        pts = self._world(xs, load, dy)
+        idx = _simplify(pts, self._PATH_TOL, self._MAX_PATH_POINTS)
+        return _Path(
+            np.ascontiguousarray(pts[idx]),
+            np.asarray(rgba, np.float32),
+            width,
+            None if times is None else times[idx],
+        )
+
+    def _build_paths(self) -> list[_Path]:
+        paths = []
+        thin = max(1.0, self.line_w - 1.0)
+        for xs, rgba, dy in (
+            (self.x_ref, _RGBA_REF, self._Y_REF),
+            (self.x_opt, _RGBA_OPT, self._Y_OPT),
+        ):
+            if xs is not None:
+                paths.append(self._polyline(xs, True, dy, _lighter(rgba, _LOAD_FADE), thin))
+                paths.append(self._polyline(xs, False, dy, rgba, self.line_w))
+        flown = self._polyline(self.x, False, self._Y_FLOWN, _RGBA_FLOWN, thin, times=self.t)
+        paths.append(flown)
+        return paths
+
+    def _legend_entries(self) -> list[tuple[str, np.ndarray]]:
+        if not self.options.show_paths:
+            return []
+        entries = []
+        if self.x_ref is not None:
+            entries.append(("reference", _RGBA_REF))
+        if self.x_opt is not None:
+            entries.append(("optimal", _RGBA_OPT))
+        entries.append(("flown", _RGBA_FLOWN))
+        return entries
+
+    def _calibrate_backdrop(self) -> np.ndarray:
+        """rgba [4] that makes the backdrop render as _BACKDROP_RGB under this model's lights.
+
+        Rendered colour = (emission + lighting) * rgba; one frame of the backdrop alone
+        measures that gain.
+        """
+        mujoco = self.mj
+        probe = 0.03
+        mujoco.mj_forward(self.model, self.data)
+        self._update_scene(self.camera, mujoco.mjtCatBit.mjCAT_ALL)
+        self.scene.ngeom = 0
+        self._add_backdrop(np.array([probe, probe, probe, 1.0], np.float32))
+        self.canvas.render(self.scene)
+        centre = self.canvas.read()[self.options.height // 2, self.options.width // 2]
+        gain = centre.astype(float) / 255.0 / probe
+        if not np.all((gain > 1.0) & (centre < 250)):  # unexpected lighting: assume none
+            gain = np.full(3, self._BACKDROP_EMISSION)
+        rgba = np.ones(4, np.float32)
+        rgba[:3] = np.clip(_BACKDROP_RGB / gain, 0.0, 1.0)
+        return rgba
+
+    def _update_scene(self, camera, categories) -> None:
+        """The model's geoms at ``self.data`` seen from ``camera`` into ``self.scene``."""
+        self.mj.mjv_updateScene(
+            self.model, self.data, self.option, None, camera, categories, self.scene
+        )
+
+    # -- per frame --------------------------------------------------------------------------
+    @property
+    def nframes(self) -> int:
+        return self.times.size
+
+    def frame(self, k: int) -> np.ndarray:
+        """Frame [H, W, 3] uint8 number k (k past the end holds the last frame's state)."""
+        mujoco = self.mj
+        k = min(k, self.nframes - 1)
+        self.twin.set_state(self.data, self.xs[k])
+        mujoco.mj_forward(self.model, self.data)
+        self._update_scene(self.camera, mujoco.mjtCatBit.mjCAT_ALL)
+        self._mark_rotors(k)
+        if self.backdrop_rgba is not None:
+            self._add_backdrop(self.backdrop_rgba)
+        self._add_link(self.cam, self._LINK_Y)
+        if self.options.show_paths:
+            self._add_paths(k)
+            self._add_rings(k, self.cam, self._RING_Y, _CIRCLE)
+        self.canvas.render(self.scene)
+        if self.inset_cam >= 0:
+            self._render_inset(k)
+        if self.options.overlay:
+            rows = [("time", f"{self.times[k]:.2f} s")]
+            rows += list(self.labels.items())
+            if self.error is not None:
+                rows.append((f"error vs {self.error_name}", f"{1e3 * self.error[k]:.1f} mm"))
+            self.overlay.draw(rows)
+        return self.canvas.read()
+
+    def _mark_rotors(self, k: int) -> None:
+        """Rotors whose thrust is at 0 or at the limit in frame k drawn in red."""
+        if self.saturated is None:
+            return
+        mujoco, scene = self.mj, self.scene
+        for i in range(scene.ngeom):
+            g = scene.geoms[i]
+            if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in self.rotor_geoms:
+                if self.saturated[k, self.rotor_geoms[g.objid]]:
+                    g.rgba[:] = _RGBA_SATURATED
+
+    def _render_inset(self, k: int) -> None:
+        """The close-up: the scene from the inset camera in its rectangle, framed by MuJoCo.
+
+        Only the moving bodies are shown, not the world's static geoms: the floor, metres
+        behind the drone, would read as ground right under the load. Of the paths only the
+        target rings are drawn, behind the drone. On a software rasterizer the cost is in
+        the vertices of the tessellated geoms, not in the few pixels, so the pass is kept
+        lean: no shadows or reflections (each another pass over the scene), translucent
+        geoms (the rotors) drawn opaque (MuJoCo draws translucent ones twice, sorted), and
+        the link rod's capsule left to the link line, which is drawn anyway. About half the
+        cost of the plain second pass: ~1 ms per frame at 640 x 480.
+        """
+        mujoco, cam, scene = self.mj, self.inset_cam, self.scene
+        self._update_scene(
+            self.inset_camera, mujoco.mjtCatBit.mjCAT_DYNAMIC | mujoco.mjtCatBit.mjCAT_DECOR
+        )
+        self._mark_rotors(k)
+        for i in range(scene.ngeom):  # the model's geoms: a handful
+            g = scene.geoms[i]
+            if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in self.inset_rods:
+                g.type = mujoco.mjtGeom.mjGEOM_NONE  # drawn as nothing
+            elif g.rgba[3] < 1.0:
+                g.rgba[3] = 1.0
+        if self.backdrop_rgba is not None:
+            self._add_backdrop(self.backdrop_rgba, cam, self.inset_rect)
+        self._add_link(cam, self._INSET_LINK_Y)
+        if self.options.show_paths:
+            self._add_rings(k, cam, self._INSET_RING_Y, _CIRCLE_INSET)
+        self._set_costly_flags(False, False)
+        scene.framewidth = self.inset_border
+        scene.framergb[:] = _RGBA_BORDER[:3]
+        mujoco.mjr_render(self.inset_rect, scene, self.canvas.con)
+        scene.framewidth = 0
+        self._set_costly_flags(self.options.shadows, self.options.reflection)
+
+    def _add_geom(self, kind, rgba, size, pos, mat=None):
+        """Append a user geom to the scene; None when the scene is full."""
+        scene = self.scene
+        if scene.ngeom >= scene.maxgeom:
+            return None
+        g = scene.geoms[scene.ngeom]
+        self.mj.mjv_initGeom(g, kind, size, pos, _EYE9 if mat is None else mat, rgba)
+        scene.ngeom += 1
+        return g
+
+    def _add_line(self, rgba, width: float, a, b) -> None:
+        g = self._add_geom(self.mj.mjtGeom.mjGEOM_LINE, rgba, _ZERO3, _ZERO3)
+        if g is not None:
+            self.mj.mjv_connector(g, self.mj.mjtGeom.mjGEOM_LINE, width, a, b)
+
+    def _add_backdrop(self, rgba, cam: int | None = None, rect=None) -> None:
+        """A plate facing camera cam (default: the main one) just inside the far plane, in
+        the sky's colour, filling a viewport rect (default: the frame).
+
+        It stands in for the skybox, which costs more than the rest of the frame on a
+        software rasterizer; it follows the camera, so it works with tracking cameras too.
+        """
+        model, data = self.model, self.data
+        cam = self.cam if cam is None else cam
+        rect = self.canvas.rect if rect is None else rect
+        depth = 0.9 * model.vis.map.zfar * model.stat.extent
+        xmat = data.cam_xmat[cam].reshape(3, 3)  # columns: the camera's axes (it looks along -z)
+        if model.cam_projection[cam] == self.mj.mjtProjection.mjPROJ_ORTHOGRAPHIC:
+            half_h = 0.5 * model.cam_fovy[cam]
+        else:
+            half_h = depth * math.tan(math.radians(model.cam_fovy[cam]) / 2)
+        half_w = half_h * rect.width / rect.height
+        size = np.array([1.1 * half_w, 1.1 * half_h, 1e-3 * depth])
+        pos = data.cam_xpos[cam] - depth * xmat[:, 2]
+        g = self._add_geom(self.mj.mjtGeom.mjGEOM_BOX, rgba, size, pos, xmat.ravel())
+        if g is not None:
+            g.emission = self._BACKDROP_EMISSION
+            g.specular = g.shininess = g.reflectance = 0.0
+            g.castshadow = 0
+
+    def _add_link(self, cam: int, dist: float) -> None:
+        """Draw the link as a line dist [m] towards camera cam: its capsule (~1 px wide)
+        breaks up without antialiasing."""
+        data = self.data
+        a, b = self._toward_camera(
+            np.stack([data.xanchor[self.twin.joint_ids[2]], data.xipos[self.twin.load_body]]),
+            dist,
+            cam,
+        )
+        self._add_line(_RGBA_LINK, max(1.5, 0.6 * self.line_w), a, b)
+
+    def _add_paths(self, k: int) -> None:
+        for path in self.paths:
+            pts = path.points
+            if path.times is None:
+                for i in range(pts.shape[0] - 1):
+                    self._add_line(path.rgba, path.width, pts[i], pts[i + 1])
+            else:  # the flown trail, up to the current time
+                j = int(np.searchsorted(path.times, self.times[k], side="right"))
+                for i in range(j - 1):
+                    self._add_line(path.rgba, path.width, pts[i], pts[i + 1])
+                if j >= 1:
+                    now = self._world(self.xs[k : k + 1], False, self._Y_FLOWN)[0]
+                    self._add_line(path.rgba, path.width, pts[j - 1], now)
+
+    def _add_rings(self, k: int, cam: int, dist: float, circle: np.ndarray) -> None:
+        """Target rings (polygons circle [P, 3] of radius 1) at frame k, moved dist [m]
+        towards camera cam (in front of the drone in the main view, so they stay visible
+        when it is on target)."""
+        for xs, rgba, radius in ((self.xs_ref, _RGBA_REF, 0.045), (self.xs_opt, _RGBA_OPT, 0.03)):
+            if xs is not None:
+                centre = self._world(xs[k : k + 1], False)[0]
+                ring = self._toward_camera(centre + radius * circle, dist, cam)
+                for i in range(ring.shape[0] - 1):
+                    self._add_line(rgba, self.line_w, ring[i], ring[i + 1])
+
+    def _toward_camera(self, points: np.ndarray, dist: float, cam: int) -> np.ndarray:
+        """Points [..., 3] moved dist [m] towards camera cam along their rays (same pixels)."""
+        eye = self.data.cam_xpos[cam]
+        ray = points - eye
+        depth = np.linalg.norm(ray, axis=-1, keepdims=True)
+        return eye + ray * (1.0 - dist / depth)
+
+    def close(self) -> None:
+        self.canvas.close()
+
+
+def resolve_model(model, camera: str, where: str = "") -> mujoco.MjModel:
+    """The model to film (default: the shipped twin), checked to have the camera."""
+    import mujoco
+
+    from quadmj.twin import TwinMap, load_model
+
+    pre = f"{where}: " if where else ""
+    if model is None:
+        model = load_model()
+    elif not isinstance(model, mujoco.MjModel):
+        raise InputError(f"{pre}model must be a mujoco.MjModel or None, got {type(model).__name__}")
+    TwinMap(model)  # the joints and actuators quadmj needs, named in the error if missing
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
+        names = [
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) or f"#{i}"
+            for i in range(model.ncam)
+        ]
+        raise InputError(
+            f"{pre}VideoOptions.camera: the model has no camera named {camera!r} "
+            f"(it has: {', '.join(names) or 'none'})"
+        )
+    return model
