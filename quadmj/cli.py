@@ -27,6 +27,10 @@ class _Parser(argparse.ArgumentParser):
 def _cmd_check_model(args: argparse.Namespace) -> int:
     from quadmj.checkmodel import check_model
 
+    if args.model is not None:
+        from quadmj.files import load_mjcf
+
+        load_mjcf(args.model)  # a bad file: one line naming it
     result = check_model(args.model, samples=args.samples, seed=args.seed)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
@@ -41,7 +45,13 @@ def _task_from_args(args: argparse.Namespace):
 
     overrides: dict = {}
     if getattr(args, "config", None):
+        from quadmj.errors import InputError
+
         overrides.update(load_overrides(args.config))
+        try:  # the file's own settings, checked first so that errors name it
+            get_task(args.task).override(overrides)
+        except InputError as exc:
+            raise InputError(f"{args.config}: {exc}") from None
     for item in getattr(args, "set", None) or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
@@ -287,12 +297,15 @@ def _jsonable(data):
 TASK_NAMES = ("1", "2", "doubles")
 
 
-def _add_task_options(p: argparse.ArgumentParser) -> None:
+def _add_task_options(p: argparse.ArgumentParser, *, default_task: str | None = None) -> None:
+    """--task (required unless ``default_task``) and the task-setting options."""
     p.add_argument(
         "--task",
-        required=True,
+        required=default_task is None,
+        default=default_task,
         metavar="TASK",
-        help="task: 1 (step), 2 (smooth) or doubles (double S)",
+        help="task: 1 (step), 2 (smooth) or doubles (double S)"
+        + (f" (default {default_task})" if default_task else ""),
     )
     p.add_argument(
         "--set",
@@ -406,12 +419,7 @@ def _build_parser() -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    _add_task_options(p)
-    p.set_defaults(task="2")
-    for action in p._actions:
-        if action.dest == "task":
-            action.required = False
-            action.help += " (default 2)"
+    _add_task_options(p, default_task="2")
     p.add_argument(
         "--controller",
         choices=("lqr", "mpc"),

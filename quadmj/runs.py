@@ -162,13 +162,12 @@ def optimize(
             changes["armijo_samples"] = 41
         if changes:
             task = dataclasses.replace(task, newton=task.newton.replace(**changes))
-    if out_dir is not None:
-        out = ensure_dir(out_dir)
     problem, result = solve_task(task, progress=progress)
     files: dict[str, pathlib.Path] = {}
     run = OptimizeRun(task, problem, result, files)
     if out_dir is None:
         return run
+    out = ensure_dir(out_dir)  # only now: nothing is created for a run that never starts
     files["trajectory"] = save_npz(out / "trajectory.npz", trajectory_arrays(problem, result))
     if plots:
         files.update(write_optimize_plots(out, problem, result))
@@ -399,7 +398,12 @@ def track(
 
     settings = settings or TrackSettings()
     timings: dict[str, float] = {}
-    out = ensure_dir(out_dir) if out_dir is not None else None
+    if settings.model_path is not None:  # every input checked before any output exists
+        from quadmj.files import load_mjcf
+
+        load_mjcf(settings.model_path)
+    if video is not None and video_path is not None:
+        _check_video_path(video_path)
     t0 = time.perf_counter()
     problem, opt = solve_task(task, progress=progress)
     timings["optimize"] = time.perf_counter() - t0
@@ -420,6 +424,7 @@ def track(
     plant = make_plant(settings, dt=task.dt, params=task.params)
     controller = make_controller(settings, design)
     timings["design"] = time.perf_counter() - t0
+    out = ensure_dir(out_dir) if out_dir is not None else None
     steps = len(opt.u)
     if settings.duration is not None:
         steps = max(1, min(steps, round(settings.duration / task.dt)))
@@ -573,28 +578,22 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
     ``model_path`` is given."""
     from quadmj import render
     from quadmj.errors import InputError
+    from quadmj.files import load_mjcf, load_npz
+    from quadmj.render.options import check_flight
     from quadmj.twin import load_model
     from quadmj.variants import Mismatch, make_variant
 
+    if model_path is not None:
+        load_mjcf(model_path)
     runs = []
     for p in paths:
-        p = pathlib.Path(p)
-        if not p.is_file():
-            raise InputError(f"closed-loop file not found: {p}")
+        what = "a closed_loop.npz (quadmj track) or trajectory.npz (quadmj optimize)"
+        data = load_npz(p, what, required=("t", "x"))
+        check_flight(data["x"], data["t"], data.get("x_ref"), data.get("x_opt"), where=str(p))
         try:
-            with np.load(p) as z:
-                data = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
-            raise InputError(f"cannot read {p} as a .npz file: {exc}") from None
-        missing = [k for k in ("t", "x") if k not in data]
-        if missing:
-            raise InputError(
-                f"{p} has no {', '.join(missing)} array (expected the "
-                "closed_loop.npz written by quadmj track)"
-            )
-        mm = Mismatch()
-        if "mismatch" in data:
-            mm = Mismatch(**json.loads(str(data["mismatch"])))
+            mm = Mismatch(**json.loads(str(data["mismatch"]))) if "mismatch" in data else Mismatch()
+        except (ValueError, TypeError) as exc:
+            raise InputError(f"{p}: its mismatch record is not a Mismatch ({exc})") from None
         recorded = str(data["model_path"]) if "model_path" in data else ""
         mpath = model_path or (recorded or None)
         model = make_variant(mm, path=mpath) if not mm.is_nominal else load_model(mpath)
@@ -633,6 +632,17 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
         )
     finally:
         bar.close()
+
+
+def _check_video_path(path) -> None:
+    """The video's path must name an .mp4 file (checked before the run, not after it)."""
+    from quadmj.errors import InputError
+
+    p = pathlib.Path(path)
+    if p.suffix.lower() != ".mp4":
+        raise InputError(f"the video path must end in .mp4 (H.264 in MP4), got {str(p)!r}")
+    if p.is_dir():
+        raise InputError(f"the video path {str(p)!r} is a directory; expected a .mp4 file")
 
 
 class RunFailed(RuntimeError):

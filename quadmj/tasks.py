@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import pathlib
-import sys
 from collections.abc import Mapping
 from typing import Any
 
@@ -170,18 +168,14 @@ def get_task(name: str, overrides: Mapping[str, Any] | None = None) -> Task:
 
 
 def load_overrides(path: str | os.PathLike) -> dict[str, Any]:
-    """Read overrides from a TOML file: top-level keys, and tables [newton] and [params]."""
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover
-        import tomli as tomllib
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise InputError(f"config file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"could not parse TOML {path}: {exc}") from None
+    """Read overrides from a TOML file: top-level keys, and tables [newton] and [params].
+
+    The file is validated (``quadmj.files.load_toml``): missing, binary or malformed, it is
+    an InputError naming it.
+    """
+    from quadmj.files import load_toml
+
+    data = load_toml(path, "a TOML file of task settings (top-level keys, [newton], [params])")
     flat: dict[str, Any] = {}
     for key, value in data.items():
         if isinstance(value, dict):

@@ -323,7 +323,7 @@ def test_track_without_opengl_carries_on(tmp_path, monkeypatch, capsys):
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["render", "/nonexistent/closed_loop.npz"], "closed-loop file not found"),
+        (["render", "/nonexistent/closed_loop.npz"], "no such file"),
         (["render", "BAD"], "cannot read"),
         (["render", "EMPTY"], "has no t, x array"),
         (["render", "GOOD", "--size", "161x120"], "even numbers"),
