@@ -79,7 +79,7 @@ def diagonal_weights(value: Any, name: str, size: int, *, positive: bool) -> tup
     R must be, or the LQ problem has no unique minimizer)."""
     out = float_tuple(value, name, size, minimum=0.0)
     if positive and min(out) <= 0:
-        raise InputError(f"{name} must be {size} numbers > 0, got {value!r}")
+        raise InputError(f"{name} must be > 0 ({size} numbers), got {value!r}")
     return out
 
 

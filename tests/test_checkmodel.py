@@ -68,7 +68,7 @@ def test_cli_check_model_exit_codes(tmp_path, capsys):
     assert main(["check-model", "--samples", "100", "--model", str(wrong)]) == 1
     assert "NO" in capsys.readouterr().out
     assert main(["check-model", "--model", str(tmp_path / "nope.xml")]) == 2
-    assert "model file not found" in capsys.readouterr().err
+    assert "no such file" in capsys.readouterr().err
     bad = tmp_path / "bad.xml"
     bad.write_text("<mujoco><worldbody>")
     assert main(["check-model", "--model", str(bad)]) == 2

@@ -130,3 +130,34 @@ def test_report_line_search_preset():
     opts = NewtonOptions.report()
     assert (opts.armijo_c, opts.armijo_beta, opts.gamma0, opts.max_trials) == (0.5, 0.7, 1.0, 20)
     assert get_task("2", {"armijo": "report"}).newton.armijo_c == 0.5
+
+
+def test_both_models_are_discrete_models_and_the_steps_work_alone():
+    from quadmj.discrete import DiscreteModel
+    from quadmj.newton import _Workspace, armijo_search, descent_direction
+
+    mdl, cost, x0, U0 = _small_problem(TT=30)
+    lin = LinearModel(np.eye(8), 0.01 * np.ones((8, 2)))
+    assert isinstance(mdl, DiscreteModel) and isinstance(lin, DiscreteModel)
+    X = mdl.rollout(x0, U0)
+    J = cost.value(X, U0)
+    d = descent_direction(
+        mdl, cost, X, U0, method="regularized", workspace=_Workspace(29, 8, 2, cost)
+    )
+    assert not d.failure and d.dJ < 0
+    step = armijo_search(mdl, cost, X, U0, J, d, NewtonOptions())
+    assert step.gamma > 0 and step.cost <= J + 1e-4 * step.gamma * d.dJ
+    assert step.trials[-1] == (step.gamma, step.cost)
+
+
+def test_checks_and_names_import_without_numba():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from quadmj.checks import NX, NU, STATE_NAMES; import quadmj.plots; "
+        "assert 'numba' not in sys.modules and 'mujoco' not in sys.modules; print(NX, NU)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["8", "2"]
