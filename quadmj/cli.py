@@ -150,10 +150,36 @@ def _video_options(args: argparse.Namespace):
         camera=args.camera,
         shadows=args.shadows,
         inset=not args.no_inset,
+        speed=args.speed,
+        window=args.window,
     )
 
 
+def _window(text: str) -> tuple[float, float]:
+    """``T0:T1`` [s] -> (T0, T1)."""
+    a, sep, b = text.partition(":")
+    try:
+        window = (float(a), float(b))
+    except ValueError:
+        window = ()
+    if not sep or len(window) != 2 or not window[0] < window[1]:
+        raise argparse.ArgumentTypeError(f"expected T0:T1 in seconds with T0 < T1, got {text!r}")
+    return window
+
+
 def _add_video_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--speed",
+        type=_positive_float,
+        default=1.0,
+        help="playback speed: 2 plays 2 s of flight per second of video (default 1)",
+    )
+    p.add_argument(
+        "--window",
+        type=_window,
+        metavar="T0:T1",
+        help="film only the flight between T0 and T1 seconds, e.g. 8:20",
+    )
     p.add_argument(
         "--size",
         type=_size,

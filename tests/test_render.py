@@ -721,3 +721,38 @@ def test_the_verdict_is_coloured_in_the_overlay():
     assert colour_pixels(good[box], RGB_GOOD, tol=30).size > 0
     assert colour_pixels(good[box], RGB_BAD, tol=30).size == 0
     assert colour_pixels(bad[box], RGB_BAD, tol=30).size > 0
+
+
+def test_speed_and_window_choose_the_frame_times():
+    t = np.linspace(0.0, 10.0, 1001)
+    np.testing.assert_allclose(render.frame_times(t, 10, speed=2.0)[:3], [0.0, 0.2, 0.4])
+    assert render.frame_times(t, 10, speed=2.0).size == 51
+    ft = render.frame_times(t, 10, window=(2.0, 3.0))
+    assert ft[0] == 2.0 and ft[-1] == 3.0 and ft.size == 11
+    assert render.frame_times(t, 10, window=(-5.0, 0.5)).size == 6  # clipped to the flight
+    with pytest.raises(InputError, match="outside the flight"):
+        render.frame_times(t, 10, window=(20.0, 30.0))
+    with pytest.raises(InputError, match="window must be"):
+        render.VideoOptions(window=(3.0, 2.0))
+    with pytest.raises(InputError, match="speed must be"):
+        render.VideoOptions(speed=0)
+
+
+@pytest.mark.gl
+@requires_gl
+def test_thrust_arrows_grow_with_the_thrust():
+    t = np.arange(0.0, 0.2 + 1e-9, 0.01)
+    x = hover(t, (0.5, 0.3))
+    opts = render.VideoOptions(
+        width=320, height=240, fps=10.0, camera="track", show_paths=False, overlay=False
+    )
+    orange = scene._RGBA_THRUST
+
+    def arrow_pixels(thrust):
+        u = np.tile([2 * thrust, 0.0], (len(t) - 1, 1))
+        return len(
+            colour_pixels(next(iter(render.render_frames(x, t=t, u=u, options=opts))), orange)
+        )
+
+    none = len(colour_pixels(next(iter(render.render_frames(x, t=t, options=opts))), orange))
+    assert none + 20 < arrow_pixels(0.1) < arrow_pixels(0.3)  # the drone has some orange too

@@ -80,8 +80,12 @@ def _panel_frames(specs: Sequence[tuple], options: VideoOptions) -> Iterator[np.
             p.close()
 
 
-def _count_frames(specs: Sequence[tuple], fps: float) -> int:
-    return max(frame_times(spec[2], fps).size for spec in specs)
+def _count_frames(specs: Sequence[tuple], options: VideoOptions) -> int:
+    return max(_frame_count(spec[2], options) for spec in specs)
+
+
+def _frame_count(t, options: VideoOptions) -> int:
+    return frame_times(t, options.fps, speed=options.speed, window=options.window).size
 
 
 def _with_progress(frames: Iterator[np.ndarray], total: int, progress) -> Iterator[np.ndarray]:
@@ -125,7 +129,7 @@ def render_video(
         options=options,
     )
     if progress is not None:
-        frames = _with_progress(frames, frame_times(t, options.fps).size, progress)
+        frames = _with_progress(frames, _frame_count(t, options), progress)
     return write_video(path, frames, fps=options.fps, options=options)
 
 
@@ -178,5 +182,5 @@ def render_side_by_side(
     require_gl()
     frames = _panel_frames(specs, options)
     if progress is not None:
-        frames = _with_progress(frames, _count_frames(specs, options.fps), progress)
+        frames = _with_progress(frames, _count_frames(specs, options), progress)
     return write_video(path, frames, fps=options.fps, options=options)

@@ -71,6 +71,13 @@ class VideoOptions:
         192 x 144 px in a 640 x 480 frame.
       crf: H.264 constant rate factor, 0 (lossless) .. 51 (worst); ~18-23 is visually clean.
       preset: x264 speed preset (``ultrafast`` .. ``veryslow``).
+      speed: playback speed, > 0: 2.0 plays 2 s of simulation per second of video (half
+        the frames to render).
+      window: (t0, t1) [s], film only that part of the flight (None: all of it).
+      thrust_arrows: with the applied inputs given, an arrow per rotor along the drone's
+        axis, its length the rotor's thrust (0.36 m per N), red when saturated.
+      grid: a 0.5 m grid behind the flight in the plane of the report (with the paths),
+        and start and goal markers at the desired path's ends.
     """
 
     width: int = 640
@@ -87,8 +94,24 @@ class VideoOptions:
     inset_scale: float = 0.3
     crf: float = 20.0
     preset: str = "veryfast"
+    speed: float = 1.0
+    window: tuple[float, float] | None = None
+    thrust_arrows: bool = True
+    grid: bool = True
 
     def __post_init__(self) -> None:
+        if not is_real(self.speed) or self.speed <= 0:
+            raise InputError(f"VideoOptions.speed must be a positive number, got {self.speed!r}")
+        if self.window is not None:
+            try:
+                w = tuple(float(v) for v in self.window)
+            except (TypeError, ValueError):
+                w = ()
+            if len(w) != 2 or not all(map(math.isfinite, w)) or w[0] >= w[1]:
+                raise InputError(
+                    f"VideoOptions.window must be (t0, t1) [s] with t0 < t1, got {self.window!r}"
+                )
+            object.__setattr__(self, "window", w)
         for name in ("width", "height"):
             v = getattr(self, name)
             if not is_int(v) or v <= 0 or v % 2:
@@ -100,7 +123,16 @@ class VideoOptions:
             raise InputError(f"VideoOptions.fps must be a positive number, got {self.fps!r}")
         if not isinstance(self.camera, str) or not self.camera:
             raise InputError(f"VideoOptions.camera must be a camera name, got {self.camera!r}")
-        for name in ("shadows", "reflection", "skybox", "show_paths", "overlay", "inset"):
+        for name in (
+            "shadows",
+            "reflection",
+            "skybox",
+            "show_paths",
+            "overlay",
+            "inset",
+            "thrust_arrows",
+            "grid",
+        ):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(
                     f"VideoOptions.{name} must be True or False, got {getattr(self, name)!r}"
@@ -124,19 +156,29 @@ class VideoOptions:
             )
 
 
-def frame_times(t, fps: float) -> np.ndarray:
-    """Times [s] of the video frames of samples at t [N]: t[0] + k / fps, k = 0 .. floor(D fps).
-
-    D = t[-1] - t[0]; the count is floor(D fps) + 1 (a one-sample flight gives one frame).
+def frame_times(
+    t, fps: float, *, speed: float = 1.0, window: tuple[float, float] | None = None
+) -> np.ndarray:
+    """Times [s] of the video frames of samples at t [N]: t0 + k speed / fps for
+    k = 0 .. floor(D fps / speed), D = t1 - t0, with [t0, t1] = [t[0], t[-1]] (or its part
+    inside ``window``); a one-sample flight gives one frame.
     """
     t = np.asarray(t, dtype=float)
     if t.ndim != 1 or t.size == 0:
         raise InputError(f"t must be a non-empty array [N] of times [s], got shape {t.shape}")
     if not is_real(fps) or not math.isfinite(fps) or fps <= 0:
         raise InputError(f"fps must be a positive number, got {fps!r}")
-    duration = float(t[-1] - t[0])
-    count = math.floor(duration * fps * (1.0 + _FPS_TOL) + _FPS_TOL) + 1
-    return np.minimum(t[0] + np.arange(count) / fps, t[-1])
+    t0, t1 = float(t[0]), float(t[-1])
+    if window is not None:
+        if window[0] > t1 or window[1] < t0:
+            raise InputError(
+                f"the window {window[0]:g}..{window[1]:g} s is outside the flight "
+                f"({t0:g}..{t1:g} s)"
+            )
+        t0, t1 = max(t0, window[0]), min(t1, window[1])
+    rate = fps / speed  # frames per second of simulation time
+    count = math.floor((t1 - t0) * rate * (1.0 + _FPS_TOL) + _FPS_TOL) + 1
+    return np.minimum(t0 + np.arange(count) / rate, t1)
 
 
 def check_flight(x, t, x_ref=None, x_opt=None, *, where: str = "") -> tuple:

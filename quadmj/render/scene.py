@@ -40,6 +40,12 @@ _LOAD_FADE = 0.45  # load paths: the drone path's colour mixed with white, and t
 _BACKDROP_RGB = np.array([0.78, 0.86, 0.945])  # the shipped skybox's colour in the side view
 _RGBA_BORDER = (0.10, 0.12, 0.16, 1.0)  # the inset's frame: the overlay boxes' colour, opaque
 _RGBA_SATURATED = np.array([0.90, 0.10, 0.10, 1.0], np.float32)  # a rotor at 0 or its limit
+_RGBA_THRUST = np.array([0.95, 0.60, 0.10, 1.0], np.float32)  # thrust arrows: orange
+_RGBA_GRID = np.array([0.66, 0.73, 0.82, 1.0], np.float32)  # the metric grid, faint
+_RGBA_MARK = np.array([0.20, 0.20, 0.25, 1.0], np.float32)  # start and goal crosses
+_GRID_STEP = 0.5  # m
+_ARROW_PER_N = 0.36  # m of arrow per N of thrust (hover, 0.33 N per rotor: 0.12 m)
+_ARROW_WIDTH = 0.004  # m
 _INSET_CAMERA = "track"
 _ZERO3, _EYE9 = np.zeros(3), np.eye(3).ravel()
 
@@ -115,6 +121,15 @@ def _saturation(t, u, rotor_max, times) -> np.ndarray | None:
     return sat[k]
 
 
+def _thrusts(t, u, times) -> np.ndarray | None:
+    """[frames, 2] rotor thrusts (Fl, Fr) [N] held from each input's sample time; None
+    without u."""
+    if u is None:
+        return None
+    f = np.column_stack([(u[:, 0] - u[:, 1]) / 2, (u[:, 0] + u[:, 1]) / 2])
+    return f[np.clip(np.searchsorted(t, times, side="right") - 1, 0, len(u) - 1)]
+
+
 def _rotor_geoms(model, twin) -> dict[int, int]:
     """{geom id: 0 (left) or 1 (right)}: per actuator, the geom named like its site, else
     the drone's geom nearest to that site (the rotor disc)."""
@@ -160,6 +175,7 @@ class Panel:
     # and stays readable: it is large there), and the link line just in front of it.
     _INSET_RING_Y = -0.03
     _INSET_LINK_Y = 0.002
+    _GRID_Y = 0.08  # the grid: just behind the drone's plane
     _BACKDROP_EMISSION = 20.0  # makes the backdrop's colour ~95 % emission, ~5 % lighting
 
     def __init__(
@@ -177,7 +193,7 @@ class Panel:
         self.data = mujoco.MjData(model)
         self.x, self.t, self.x_ref, self.x_opt = x, t, x_ref, x_opt
         self.labels = labels
-        self.times = frame_times(t, options.fps)
+        self.times = frame_times(t, options.fps, speed=options.speed, window=options.window)
         self.xs = _interp(t, x, self.times)
         self.xs_ref = _interp(t, x_ref, self.times) if x_ref is not None else None
         self.xs_opt = _interp(t, x_opt, self.times) if x_opt is not None else None
@@ -185,7 +201,9 @@ class Panel:
         self.error = None if target is None else np.hypot(*(self.xs[:, :2] - target[:, :2]).T)
         self.error_name = "opt" if self.xs_opt is not None else "ref"
         self.saturated = _saturation(t, u, rotor_max, self.times)  # [frames, 2] or None
+        self.thrust = _thrusts(t, u, self.times) if options.thrust_arrows else None
         self.rotor_geoms = _rotor_geoms(model, self.twin) if self.saturated is not None else ()
+        self.rotor_sites = [int(model.actuator_trnid[a, 0]) for a in self.twin.ctrl_ids]
 
         # Geometry of the report's plane in this model, at qpos0.
         mujoco.mj_kinematics(model, self.data)
@@ -196,6 +214,7 @@ class Panel:
 
         self.line_w = max(1.0, round(5.0 * options.width / 640.0) / 2)  # 2.5 px at 640
         self.paths = self._build_paths() if options.show_paths else []
+        self.grid_lines = self._build_grid() if options.show_paths and options.grid else []
 
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
@@ -203,6 +222,7 @@ class Panel:
         self.option = mujoco.MjvOption()
         self.option.sitegroup[:] = 0  # the rotor sites are for actuators, not for show
         n_user = sum(p.points.shape[0] for p in self.paths) + 2 * _CIRCLE.shape[0] + 8
+        n_user += len(self.grid_lines) + 4  # the grid and markers, the thrust arrows
         self.scene = mujoco.MjvScene(model, maxgeom=model.ngeom + n_user + 100)
         self.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = options.skybox
         self._set_costly_flags(options.shadows, options.reflection)
@@ -288,6 +308,53 @@ class Panel:
         paths.append(flown)
         return paths
 
+    def _build_grid(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
+        """(a, b, rgba, width) lines: a _GRID_STEP grid over the flight's extent (+- one
+        step), just behind the drone's plane, and crosses at the desired path's ends."""
+        xs = [a for a in (self.x, self.x_ref, self.x_opt) if a is not None]
+        pts = np.concatenate([self._world(a, load) for a in xs for load in (False, True)])
+        lo = np.floor(pts.min(axis=0) / _GRID_STEP - 1) * _GRID_STEP
+        hi = np.ceil(pts.max(axis=0) / _GRID_STEP + 1) * _GRID_STEP
+        y = self.y0 + self._GRID_Y
+        lines = []
+        for gx in np.arange(lo[0], hi[0] + 1e-9, _GRID_STEP):
+            lines.append((np.array([gx, y, lo[2]]), np.array([gx, y, hi[2]]), _RGBA_GRID, 1.0))
+        for gz in np.arange(lo[2], hi[2] + 1e-9, _GRID_STEP):
+            lines.append((np.array([lo[0], y, gz]), np.array([hi[0], y, gz]), _RGBA_GRID, 1.0))
+        ends = self.x_ref if self.x_ref is not None else self.x_opt
+        if ends is not None:
+            for p in self._world(ends[[0, -1]], False, self._Y_REF):
+                for d in (np.array([1.0, 0, 1.0]), np.array([1.0, 0, -1.0])):
+                    h = 0.03 * d
+                    lines.append((p - h, p + h, _RGBA_MARK, self.line_w))
+        return lines
+
+    def _add_grid(self) -> None:
+        for a, b, rgba, width in self.grid_lines:
+            self._add_line(rgba, width, a, b)
+
+    def _add_thrust(self, k: int, cam: int, dist: float) -> None:
+        """An arrow per rotor from its site along the drone's z axis, length = thrust."""
+        if self.thrust is None:
+            return
+        data = self.data
+        up = data.xmat[self.twin.drone_body].reshape(3, 3)[:, 2]
+        for side, site in enumerate(self.rotor_sites):
+            a = data.site_xpos[site]
+            b = a + _ARROW_PER_N * self.thrust[k, side] * up
+            if np.linalg.norm(b - a) < 1e-4:
+                continue
+            sat = self.saturated is not None and self.saturated[k, side]
+            a2, b2 = self._toward_camera(np.stack([a, b]), dist, cam)
+            g = self._add_geom(
+                self.mj.mjtGeom.mjGEOM_ARROW,
+                _RGBA_SATURATED if sat else _RGBA_THRUST,
+                _ZERO3,
+                _ZERO3,
+            )
+            if g is not None:
+                self.mj.mjv_connector(g, self.mj.mjtGeom.mjGEOM_ARROW, _ARROW_WIDTH, a2, b2)
+
     def _legend_entries(self) -> list[tuple[str, np.ndarray]]:
         if not self.options.show_paths:
             return []
@@ -343,8 +410,11 @@ class Panel:
             self._add_backdrop(self.backdrop_rgba)
         self._add_link(self.cam, self._LINK_Y)
         if self.options.show_paths:
+            if self.options.grid:
+                self._add_grid()
             self._add_paths(k)
             self._add_rings(k, self.cam, self._RING_Y, _CIRCLE)
+        self._add_thrust(k, self.cam, self._LINK_Y)
         self.canvas.render(self.scene)
         if self.inset_cam >= 0:
             self._render_inset(k)
@@ -353,6 +423,8 @@ class Panel:
             rows += list(self.labels.items())
             if self.error is not None:
                 rows.append((f"error vs {self.error_name}", f"{1e3 * self.error[k]:.1f} mm"))
+            if self.options.speed != 1.0:
+                rows.append(("speed", f"{self.options.speed:g}x"))
             self.overlay.draw(rows)
         return self.canvas.read()
 
@@ -393,6 +465,7 @@ class Panel:
         if self.backdrop_rgba is not None:
             self._add_backdrop(self.backdrop_rgba, cam, self.inset_rect)
         self._add_link(cam, self._INSET_LINK_Y)
+        self._add_thrust(k, cam, self._INSET_LINK_Y)
         if self.options.show_paths:
             self._add_rings(k, cam, self._INSET_RING_Y, _CIRCLE_INSET)
         self._set_costly_flags(False, False)
