@@ -213,7 +213,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
     options = _video_options(args)
     out = args.out or str(pathlib.Path(args.files[0]).with_suffix(".mp4"))
     path = render_files(
-        args.files, out, options=options, model_path=args.model, progress=_show_progress(args)
+        args.files,
+        out,
+        options=options,
+        model_path=args.model,
+        progress=_show_progress(args),
+        labels=args.label,
     )
     if not args.quiet:
         kind = "side-by-side video" if len(args.files) > 1 else "video"
@@ -552,6 +557,12 @@ def _build_parser() -> argparse.ArgumentParser:
         "--out", metavar="FILE.mp4", help="video path (default: FILE.mp4 beside the first file)"
     )
     p.add_argument("--model", metavar="FILE.xml", help="film with this MJCF instead")
+    p.add_argument(
+        "--label",
+        action="append",
+        metavar="TEXT",
+        help="caption of each file's panel, in order (repeat once per file)",
+    )
     _add_video_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar, no message")
     p.add_argument("--json", action="store_true", help=argparse.SUPPRESS)

@@ -571,11 +571,13 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
         bar.close()
 
 
-def render_files(paths, out, *, options=None, model_path=None, progress: bool = False):
-    """A video of saved closed loops (``closed_loop.npz`` files): one file gives one panel,
-    several give a side-by-side video (e.g. LQR | MPC, nominal | mismatched plant). Each
-    panel uses the model its run was simulated in (the recorded MJCF and mismatch), unless
-    ``model_path`` is given."""
+def render_files(paths, out, *, options=None, model_path=None, progress: bool = False, labels=None):
+    """A video of saved runs (``closed_loop.npz`` of track, ``trajectory.npz`` of optimize):
+    one file gives one panel, several give a side-by-side video (e.g. LQR | MPC, nominal |
+    mismatched plant). Each panel uses the model its run was simulated in (the recorded MJCF
+    and mismatch), unless ``model_path`` is given, and is captioned from its run: controller,
+    plant, mismatch, and the verdict of the ``summary.json`` beside it; an optimal trajectory
+    is labelled as such. ``labels``: one caption per file (shown as "run")."""
     from quadmj import render
     from quadmj.errors import InputError
     from quadmj.files import load_mjcf, load_npz
@@ -585,8 +587,10 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
 
     if model_path is not None:
         load_mjcf(model_path)
+    if labels is not None and len(labels) != len(paths):
+        raise InputError(f"give one --label per file: {len(labels)} labels for {len(paths)} files")
     runs = []
-    for p in paths:
+    for i, p in enumerate(paths):
         what = "a closed_loop.npz (quadmj track) or trajectory.npz (quadmj optimize)"
         data = load_npz(p, what, required=("t", "x"))
         check_flight(data["x"], data["t"], data.get("x_ref"), data.get("x_opt"), where=str(p))
@@ -597,15 +601,14 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
         recorded = str(data["model_path"]) if "model_path" in data else ""
         mpath = model_path or (recorded or None)
         model = make_variant(mm, path=mpath) if not mm.is_nominal else load_model(mpath)
-        controller = str(data.get("controller", "")) or "closed loop"
-        plant = str(data.get("plant", "")) or "mujoco"
         runs.append(
             {
                 "x": data["x"],
                 "t": data["t"],
                 "x_ref": data.get("x_ref"),
                 "x_opt": data.get("x_opt"),
-                "labels": _labels(controller, plant),
+                "u": data.get("u") if data.get("u") is not None and len(data["u"]) else None,
+                "labels": _file_labels(p, data, mm, None if labels is None else labels[i]),
                 "model": model,
             }
         )
@@ -623,6 +626,7 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
                 model=r["model"],
                 x_ref=r["x_ref"],
                 x_opt=r["x_opt"],
+                u=r["u"],
                 labels=r["labels"],
                 options=options,
                 progress=tick if progress else None,
@@ -632,6 +636,31 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
         )
     finally:
         bar.close()
+
+
+def _file_labels(path, data: dict, mismatch, caption: str | None) -> dict:
+    """The captions of a saved run: ``caption``, controller, plant, mismatch and verdict (of
+    the summary.json beside it), or "optimal (Newton)" for an optimize trajectory."""
+    labels = {"run": caption} if caption else {}
+    if "controller" not in data and "cost" in data:  # trajectory.npz of quadmj optimize
+        task = str(data.get("task", "")) or "?"
+        labels.update(
+            trajectory=f"optimal (Newton), task {task}", cost=f"{float(data['cost']):.6g}"
+        )
+        return labels
+    controller = str(data.get("controller", "")) or "closed loop"
+    plant = str(data.get("plant", "")) or "mujoco"
+    labels.update(_labels(controller, plant))
+    if not mismatch.is_nominal:
+        labels["mismatch"] = mismatch.describe()
+    summary = pathlib.Path(path).with_name("summary.json")
+    try:
+        verdict = json.loads(summary.read_text()).get("verdict") if summary.is_file() else None
+    except (OSError, ValueError):
+        verdict = None  # an unreadable summary only loses the caption
+    if verdict:
+        labels["verdict"] = str(verdict)
+    return labels
 
 
 def _check_video_path(path) -> None:

@@ -130,3 +130,28 @@ def test_bad_npz_to_render(tmp_path, capsys, kind):
     out = tmp_path / "videos" / "v.mp4"
     (tmp_path / "videos").mkdir()
     _fails_cleanly(["render", str(path), "--out", str(out)], capsys, out, str(path), expected)
+
+
+def test_render_captions_come_from_the_run(tmp_path, monkeypatch, capsys):
+    from quadmj import render
+
+    seen = []
+
+    def capture(out, x, **kwargs):
+        seen.append(kwargs["labels"])
+        return pathlib.Path(out)
+
+    monkeypatch.setattr(render, "render_video", capture)
+    t = np.arange(5) * 0.1
+    np.savez(tmp_path / "trajectory.npz", t=t, x=np.zeros((5, 8)), cost=1.5, task="2")
+    run = tmp_path / "run"
+    run.mkdir()
+    np.savez(run / "closed_loop.npz", t=t, x=np.zeros((5, 8)), controller="mpc", plant="model")
+    (run / "summary.json").write_text('{"verdict": "offset"}')
+    assert main(["render", str(tmp_path / "trajectory.npz"), "--label", "plan"]) == 0
+    assert main(["render", str(run / "closed_loop.npz")]) == 0
+    assert seen[0] == {"run": "plan", "trajectory": "optimal (Newton), task 2", "cost": "1.5"}
+    assert seen[1] == {"controller": "MPC (OSQP)", "plant": "Euler model", "verdict": "offset"}
+    argv = ["render", str(run / "closed_loop.npz"), "--label", "a", "--label", "b"]
+    assert main(argv) == 2
+    assert "one --label per file" in capsys.readouterr().err
