@@ -89,6 +89,12 @@ def _quad_second_order_into(X, U, p, dt, lam, Hxx, Huu, Hux):
                 Hux[t, i, j] = dt * H[8 + i, j]
 
 
+def _c(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (no copy when it already is one): the compiled
+    kernels have explicit signatures."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
 class EulerQuadrotor:
     """The report's discrete model x[t+1] = x[t] + dt f(x[t], u[t]) (n = 8, m = 2)."""
 
@@ -114,12 +120,14 @@ class EulerQuadrotor:
         return X
 
     def closed_loop(self, X, U, K, sigma, gamma: float):
+        X, U, K, sigma = _c(X), _c(U), _c(K), _c(sigma)
         Xn = np.empty_like(X)
         Un = np.empty_like(U)
         _quad_closed_loop_into(X, U, K, sigma, float(gamma), self._p, self.dt, Xn, Un)
         return Xn, Un
 
     def linearize(self, X, U):
+        X, U = _c(X), _c(U)
         T = len(U)
         A = np.empty((T, self.nx, self.nx))
         B = np.empty((T, self.nx, self.nu))

@@ -362,7 +362,7 @@ def descent_direction(
 ) -> Direction:
     """Steps 1-4 of the module docstring: linearize, co-states, the Riccati pass, dJ."""
     ws = workspace
-    A, B = model.linearize(X, U)
+    A, B = (np.ascontiguousarray(a, dtype=np.float64) for a in model.linearize(X, U))
     st = model.structure or lqr.Structure.of(A, B)
     q, r, qT = cost.gradients(X, U)
     lqr.costates_into(A, st.dk, st.dj, q, qT, ws.lam)

@@ -76,7 +76,7 @@ def test_toml_overrides(tmp_path):
     t = get_task("1", load_overrides(path))
     assert t.dt == 0.02 and t.Q == (1,) * 8 and t.newton.method == "exact"
     (tmp_path / "bad.toml").write_text("dt = = 3")
-    with pytest.raises(InputError, match="could not parse TOML"):
+    with pytest.raises(InputError, match="is not valid TOML"):
         load_overrides(tmp_path / "bad.toml")
-    with pytest.raises(InputError, match="config file not found"):
+    with pytest.raises(InputError, match="no such file"):
         load_overrides(tmp_path / "none.toml")
