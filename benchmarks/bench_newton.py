@@ -89,9 +89,17 @@ def riccati_table(repeats: int) -> None:
     T = len(problem.U0)
     out = [np.empty((T, 2, 8)), np.empty((T, 2)), np.empty((T + 1, 8, 8)), np.empty((T + 1, 8))]
     Q1, R1, S1 = cost.Q[None], cost.R[None], np.zeros((1, 2, 8))
+
+    def own(A, B, dk, dj, bk, bj, *rest):  # the structure is compiled into it
+        return model.riccati_into(A, B, *rest)
+
     kernels = {
-        "structured 8x2 (quadmj default)": (lqr.riccati_into_8x2, model.structure),
-        "generic dense": (lqr.riccati_into, lqr.Structure.dense(8, 2)),
+        "the quadrotor's own (structure as constants; quadmj default)": (own, model.structure),
+        "8x2 on index arrays (skips the zeros of A - I and B)": (
+            lqr.riccati_into_8x2,
+            model.structure,
+        ),
+        "generic, dense (every entry)": (lqr.riccati_into, lqr.Structure.dense(8, 2)),
     }
     times: dict[str, list[float]] = {k: [] for k in kernels}
     for kernel, st in kernels.values():

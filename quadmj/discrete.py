@@ -8,6 +8,8 @@ A model x[t+1] = F(x[t], u[t]) offers, for a trajectory X: [T+1, n], U: [T, m]:
   second_order(X, U, lam)          -> Hxx [T, n, n], Huu [T, m, m], Hux [T, m, n]
                                       = sum_i lam[t+1, i] d^2 F_i / d(x, u)^2 at stage t
   structure                        the nonzeros of A - I and B (``lqr.Structure``), or None
+  riccati_into(A, B, Q, ...)       optional: the model's own compiled ``lqr.riccati_into``
+                                   (same arguments without the structure's)
 
 ``EulerQuadrotor`` is the report's model (explicit Euler of f, compiled kernels);
 ``LinearModel`` is an affine model F = A x + B u + c, used to test the solvers against
@@ -95,6 +97,26 @@ def _c(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float64)
 
 
+# The structure of the Euler step's Jacobians (model.JACOBIAN_NONZEROS, checked equal in the
+# tests) as tuples: compile-time constants for the compiler, which then unrolls every loop
+# of the Riccati pass over them (~20 % faster than the same pass on index arrays).
+_DK = (0, 1, 2, 3, 4, 4, 4, 5, 5, 5, 6, 6)
+_DJ = (4, 5, 6, 7, 2, 3, 6, 2, 3, 6, 2, 3)
+_BK = (4, 5, 6, 7)
+_BJ = (0, 0, 0, 1)
+
+
+@numba.njit(
+    "i8(f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
+    "f8[:, ::1], f8[:, ::1], f8[::1], f8[:, :, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1])",
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def _quad_riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
+    return lqr._riccati_pass(8, 2, A, B, _DK, _DJ, _BK, _BJ, Q, R, S, q, r, QT, qT, K, sigma, P, p)
+
+
 class EulerQuadrotor:
     """The report's discrete model x[t+1] = x[t] + dt f(x[t], u[t]) (n = 8, m = 2)."""
 
@@ -111,6 +133,12 @@ class EulerQuadrotor:
 
     def __repr__(self) -> str:
         return f"EulerQuadrotor(dt={self.dt}, params={self.params})"
+
+    @staticmethod
+    def riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p) -> int:
+        """``lqr.riccati_into`` on this model's linearization (A, B of ``linearize``), with
+        n = 8, m = 2 and the structure of ``structure`` built into the compiled code."""
+        return _quad_riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p)
 
     def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
         X = np.empty((len(U) + 1, self.nx))

@@ -97,7 +97,7 @@ def _riccati_pass(n, m, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P
     # The body of ``riccati_into``, inlined into each caller: with n and m constants
     # (``riccati_into_8x2``) the compiler unrolls the small loops (2x faster).
     T = B.shape[0]
-    nd, nb = dk.shape[0], bk.shape[0]
+    nd, nb = len(dk), len(bk)  # arrays, or tuples that the compiler knows (constants)
     dv = np.empty(nd)
     PA = np.empty((n, n))
     PB = np.empty((n, m))
@@ -217,9 +217,10 @@ def riccati_into(A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p):
     return _riccati_pass(n, m, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p)
 
 
-@_jit(_RICCATI_SIG)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def riccati_into_8x2(A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p):
-    """``riccati_into`` compiled for n = 8 states and m = 2 inputs (the quadrotor)."""
+    """``riccati_into`` compiled for n = 8 states and m = 2 inputs (compiled on first use;
+    the quadrotor's own, with its structure built in, is ``EulerQuadrotor.riccati_into``)."""
     return _riccati_pass(8, 2, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p)
 
 

@@ -371,9 +371,12 @@ def descent_direction(
         # modes over the horizon (it overflows beyond ~10^5 steps); only logged.
         grad_norm = float(np.linalg.norm(r + np.einsum("tij,ti->tj", B, ws.lam[1:])))
 
+    own = getattr(model, "riccati_into", None)  # a model's own compiled pass, if any
     kernel = lqr.riccati_kernel(model.nx, model.nu)
 
     def riccati(Q, R, S) -> int:
+        if own is not None:
+            return own(A, B, Q, R, S, q, r, cost.QT, qT, ws.K, ws.sigma, ws.P, ws.p)
         return kernel(A, B, *st, Q, R, S, q, r, cost.QT, qT, ws.K, ws.sigma, ws.P, ws.p)
 
     tau = 0.0

@@ -157,6 +157,13 @@ def test_structured_quadrotor_pass_equals_a_dense_plain_loop(rng):
     Q3, R3, S3 = Q[None].copy(), R[None].copy(), np.zeros((1, 2, 8))
     assert lqr.riccati_into(A, B, *generic, Q3, R3, S3, q, r, Q, qT, K2, s2, P2, p2) == -1
     np.testing.assert_allclose(K2, res.K, rtol=1e-12, atol=1e-12 * np.abs(K).max())
+    # the quadrotor's own pass (its structure as compile-time constants): the same numbers
+    from quadmj import discrete
+
+    assert (discrete._DK, discrete._DJ) == tuple(zip(*model.JACOBIAN_NONZEROS[0]))
+    assert (discrete._BK, discrete._BJ) == tuple(zip(*model.JACOBIAN_NONZEROS[1]))
+    assert EulerQuadrotor.riccati_into(A, B, Q3, R3, S3, q, r, Q, qT, K2, s2, P2, p2) == -1
+    np.testing.assert_array_equal(K2, res.K)
 
 
 def test_structure_from_data_and_its_check():
