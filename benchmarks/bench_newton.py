@@ -33,12 +33,14 @@ import time
 import numpy as np
 
 from quadmj import lqr
+from quadmj.newton import solve
 from quadmj.runs import solve_task
 from quadmj.tasks import get_task
 
 FRESH = """
 import time, json
 t0 = time.perf_counter()
+from quadmj.newton import solve
 from quadmj.runs import solve_task
 from quadmj.tasks import get_task
 t1 = time.perf_counter()
@@ -71,13 +73,18 @@ def median_fresh(task: str, repeats: int) -> dict:
     return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
 
 
-def warm(task, repeats: int) -> tuple[float, object]:
-    solve_task(task)  # kernels loaded, caches warm
-    times = []
+def warm(task, repeats: int) -> tuple[float, object, float]:
+    """Median wall time of ``repeats`` solves, the last result, and the median CPU time of
+    this thread per solve (a shared machine inflates the wall time much more than that)."""
+    p = task.problem()
+    solve(p.model, p.cost, p.x0, p.U0, task.newton)  # kernels loaded, caches warm
+    times, cpu = [], []
     for _ in range(repeats):
-        _, res = solve_task(task)
+        c0 = time.thread_time()
+        res = solve(p.model, p.cost, p.x0, p.U0, task.newton)
+        cpu.append(time.thread_time() - c0)
         times.append(res.solve_time_s)
-    return statistics.median(times), res
+    return statistics.median(times), res, statistics.median(cpu)
 
 
 def riccati_table(repeats: int) -> None:
@@ -197,14 +204,14 @@ def main() -> None:
 
     print("## Newton per task (warm = median of", repeats, "solves in one process)\n")
     print(
-        "| task | method | iterations | cost | warm solve [ms] | per iteration [ms] "
+        "| task | method | iterations | cost | warm solve [ms] | CPU [ms] | per iteration [ms] "
         "| fresh process: import + first solve [s] (first solve - warm [ms]) |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for name in ("1", "2", "doubles"):
         for method in ("regularized", "exact"):
             task = get_task(name, {"newton.method": method})
-            t, res = warm(task, repeats)
+            t, res, cpu = warm(task, repeats)
             fresh = median_fresh(name, 3 if args.quick else 5) if method == "regularized" else None
             fresh_txt = (
                 f"{fresh['import_s']:.2f} + {fresh['first_solve_s']:.3f} "
@@ -214,7 +221,7 @@ def main() -> None:
             )
             print(
                 f"| {name} | {method} | {res.iterations} | {res.cost:.10g} | {t * 1e3:.1f} | "
-                f"{t / max(len(res.log), 1) * 1e3:.2f} | {fresh_txt} |"
+                f"{cpu * 1e3:.1f} | {t / max(len(res.log), 1) * 1e3:.2f} | {fresh_txt} |"
             )
 
     print("\n## One Riccati pass (task 2, median of", 4 * repeats, "interleaved)\n")
@@ -232,16 +239,19 @@ def main() -> None:
     )
 
     print("\n## Horizon scaling (task 2 weights, dt = 0.01 s; the horizon is lengthened)\n")
-    print("| steps | iterations | solve [ms] | per iteration [ms] | per iteration per step [us] |")
-    print("|---|---|---|---|---|")
+    print(
+        "| steps | iterations | solve [ms] | per iteration [ms] | per iteration per step [us] "
+        "| CPU per iteration per step [us] |"
+    )
+    print("|---|---|---|---|---|---|")
     sizes = (1_000, 10_000) if args.quick else (1_000, 10_000, 100_000)
     for TT in sizes:
         task = get_task("2", {"duration": TT * 0.01})
-        t, res = warm(task, 3 if TT >= 100_000 else repeats)
+        t, res, cpu = warm(task, 3 if TT >= 100_000 else repeats)
         n_dir = max(len(res.log), 1)
         print(
             f"| {TT} | {res.iterations} | {t * 1e3:.1f} | {t / n_dir * 1e3:.2f} | "
-            f"{t / n_dir / TT * 1e6:.2f} |"
+            f"{t / n_dir / TT * 1e6:.2f} | {cpu / n_dir / TT * 1e6:.2f} |"
         )
 
 
