@@ -34,7 +34,6 @@ import numpy as np
 
 from quadmj import lqr
 from quadmj.newton import solve
-from quadmj.runs import solve_task
 from quadmj.tasks import get_task
 
 FRESH = """
@@ -163,9 +162,10 @@ def casadi_solver(task):
     z0 = np.concatenate([X0.T.ravel(order="F"), problem.U0.T.ravel(order="F")])
 
     def run():
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sol = solver(x0=z0, lbg=0, ubg=0)
-        return time.perf_counter() - t0, float(sol["f"]), solver.stats()["return_status"]
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        return wall, cpu, float(sol["f"]), solver.stats()["return_status"]
 
     return run
 
@@ -176,23 +176,31 @@ def casadi_table(repeats: int) -> None:
     except ImportError:
         print("casadi is not installed (pip install casadi): table skipped")
         return
-    print("| task | Newton warm [ms] | CasADi + IPOPT [ms] | ratio | Newton cost | IPOPT cost |")
+    print(
+        "| task | Newton wall / CPU [ms] | CasADi + IPOPT wall / CPU [ms] | ratio wall / CPU "
+        "| Newton cost | IPOPT cost |"
+    )
     print("|---|---|---|---|---|---|")
     for name in ("1", "2"):
         task = get_task(name)
         ipopt = casadi_solver(task)
         ipopt()
-        solve_task(task)
-        tn, ti = [], []
+        p = task.problem()
+        solve(p.model, p.cost, p.x0, p.U0, task.newton)
+        tn, cn, ti, ci = [], [], [], []
         for _ in range(repeats):
-            _, res = solve_task(task)
+            c0 = time.process_time()
+            res = solve(p.model, p.cost, p.x0, p.U0, task.newton)
+            cn.append(time.process_time() - c0)
             tn.append(res.solve_time_s)
-            t, J, status = ipopt()
-            ti.append(t)
+            wall, cpu, J, status = ipopt()
+            ti.append(wall)
+            ci.append(cpu)
         n, i = statistics.median(tn), statistics.median(ti)
+        nc, ic = statistics.median(cn), statistics.median(ci)
         print(
-            f"| {name} | {n * 1e3:.1f} | {i * 1e3:.0f} ({status}) | {i / n:.0f}x | "
-            f"{res.cost:.10g} | {J:.10g} |"
+            f"| {name} | {n * 1e3:.1f} / {nc * 1e3:.1f} | {i * 1e3:.0f} / {ic * 1e3:.0f} "
+            f"({status}) | {i / n:.0f}x / {ic / nc:.0f}x | {res.cost:.10g} | {J:.10g} |"
         )
 
 
