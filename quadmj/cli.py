@@ -27,6 +27,10 @@ class _Parser(argparse.ArgumentParser):
 def _cmd_check_model(args: argparse.Namespace) -> int:
     from quadmj.checkmodel import check_model
 
+    if args.model is not None:
+        from quadmj.files import load_mjcf
+
+        load_mjcf(args.model)  # a bad file: one line naming it
     result = check_model(args.model, samples=args.samples, seed=args.seed)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
@@ -41,7 +45,13 @@ def _task_from_args(args: argparse.Namespace):
 
     overrides: dict = {}
     if getattr(args, "config", None):
+        from quadmj.errors import InputError
+
         overrides.update(load_overrides(args.config))
+        try:  # the file's own settings, checked first so that errors name it
+            get_task(args.task).override(overrides)
+        except InputError as exc:
+            raise InputError(f"{args.config}: {exc}") from None
     for item in getattr(args, "set", None) or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
@@ -156,10 +166,36 @@ def _video_options(args: argparse.Namespace):
         camera=args.camera,
         shadows=args.shadows,
         inset=not args.no_inset,
+        speed=args.speed,
+        window=args.window,
     )
 
 
+def _window(text: str) -> tuple[float, float]:
+    """``T0:T1`` [s] -> (T0, T1)."""
+    a, sep, b = text.partition(":")
+    try:
+        window = (float(a), float(b))
+    except ValueError:
+        window = ()
+    if not sep or len(window) != 2 or not window[0] < window[1]:
+        raise argparse.ArgumentTypeError(f"expected T0:T1 in seconds with T0 < T1, got {text!r}")
+    return window
+
+
 def _add_video_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--speed",
+        type=_positive_float,
+        default=1.0,
+        help="playback speed: 2 plays 2 s of flight per second of video (default 1)",
+    )
+    p.add_argument(
+        "--window",
+        type=_window,
+        metavar="T0:T1",
+        help="film only the flight between T0 and T1 seconds, e.g. 8:20",
+    )
     p.add_argument(
         "--size",
         type=_size,
@@ -193,7 +229,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
     options = _video_options(args)
     out = args.out or str(pathlib.Path(args.files[0]).with_suffix(".mp4"))
     path = render_files(
-        args.files, out, options=options, model_path=args.model, progress=_show_progress(args)
+        args.files,
+        out,
+        options=options,
+        model_path=args.model,
+        progress=_show_progress(args),
+        labels=args.label,
     )
     if not args.quiet:
         kind = "side-by-side video" if len(args.files) > 1 else "video"
@@ -341,12 +382,15 @@ def _jsonable(data):
 TASK_NAMES = ("1", "2", "doubles")
 
 
-def _add_task_options(p: argparse.ArgumentParser) -> None:
+def _add_task_options(p: argparse.ArgumentParser, *, default_task: str | None = None) -> None:
+    """--task (required unless ``default_task``) and the task-setting options."""
     p.add_argument(
         "--task",
-        required=True,
+        required=default_task is None,
+        default=default_task,
         metavar="TASK",
-        help="task: 1 (step), 2 (smooth) or doubles (double S)",
+        help="task: 1 (step), 2 (smooth) or doubles (double S)"
+        + (f" (default {default_task})" if default_task else ""),
     )
     p.add_argument(
         "--set",
@@ -464,12 +508,7 @@ def _build_parser() -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    _add_task_options(p)
-    p.set_defaults(task="2")
-    for action in p._actions:
-        if action.dest == "task":
-            action.required = False
-            action.help += " (default 2)"
+    _add_task_options(p, default_task="2")
     p.add_argument(
         "--controller",
         choices=("lqr", "mpc"),
@@ -637,6 +676,12 @@ def _build_parser() -> argparse.ArgumentParser:
         "--out", metavar="FILE.mp4", help="video path (default: FILE.mp4 beside the first file)"
     )
     p.add_argument("--model", metavar="FILE.xml", help="film with this MJCF instead")
+    p.add_argument(
+        "--label",
+        action="append",
+        metavar="TEXT",
+        help="caption of each file's panel, in order (repeat once per file)",
+    )
     _add_video_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar, no message")
     p.add_argument("--json", action="store_true", help=argparse.SUPPRESS)

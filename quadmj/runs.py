@@ -169,13 +169,12 @@ def optimize(
             changes["armijo_samples"] = 41
         if changes:
             task = dataclasses.replace(task, newton=task.newton.replace(**changes))
-    if out_dir is not None:
-        out = ensure_dir(out_dir)
     problem, result = solve_task(task, progress=progress)
     files: dict[str, pathlib.Path] = {}
     run = OptimizeRun(task, problem, result, files)
     if out_dir is None:
         return run
+    out = ensure_dir(out_dir)  # only now: nothing is created for a run that never starts
     files["trajectory"] = save_npz(out / "trajectory.npz", trajectory_arrays(problem, result))
     if plots:
         files.update(write_optimize_plots(out, problem, result))
@@ -224,19 +223,13 @@ def write_optimize_plots(out: pathlib.Path, problem: Problem, result: NewtonResu
             ref.x,
             ref.u,
             title=f"Task {name}: optimal trajectory (J* = {result.cost:.6f})",
+            iterates=result.iterates,
+            iterates_path=out / "iterations.png" if result.iterates else None,
+            iterates_title=f"Task {name}: intermediate trajectories",
         )
     }
     if result.iterates:
-        files["iterations_plot"] = plots.plot_trajectory(
-            out / "iterations.png",
-            ref.t,
-            result.x,
-            result.u,
-            ref.x,
-            ref.u,
-            iterates=result.iterates,
-            title=f"Task {name}: intermediate trajectories",
-        )
+        files["iterations_plot"] = out / "iterations.png"
     if result.armijo_profiles:
         files["armijo_plot"] = plots.plot_armijo(out / "armijo.png", result.armijo_profiles)
     files["convergence_plot"] = plots.plot_convergence(
@@ -640,9 +633,15 @@ def track(
     import time
 
     settings = settings or TrackSettings()
-    out = ensure_dir(out_dir) if out_dir is not None else None
+    if settings.model_path is not None:  # every input checked before any output exists
+        from quadmj.files import load_mjcf
+
+        load_mjcf(settings.model_path)
+    if video is not None and video_path is not None:
+        _check_video_path(video_path)
     prepared = prepare(task, settings, progress=progress)
     timings = dict(prepared.timings)
+    out = ensure_dir(out_dir) if out_dir is not None else None
 
     def run(scenario, bar_desc):
         bar = progress_bar(progress, desc=bar_desc, total=prepared.steps, unit="step")
@@ -768,6 +767,8 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
             model=plant_model,
             x_ref=hold_last(run.problem.reference.x, n),
             x_opt=cl.x_opt,
+            u=cl.u,
+            rotor_max=cl.rotor_max,
             labels={
                 **_labels(cl.controller, cl.plant, run.settings),
                 "verdict": run.verdict.verdict,
@@ -779,47 +780,44 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
         bar.close()
 
 
-def render_files(paths, out, *, options=None, model_path=None, progress: bool = False):
-    """A video of saved closed loops (``closed_loop.npz`` files): one file gives one panel,
-    several give a side-by-side video (e.g. LQR | MPC, nominal | mismatched plant). Each
-    panel uses the model its run was simulated in (the recorded MJCF and mismatch), unless
-    ``model_path`` is given."""
+def render_files(paths, out, *, options=None, model_path=None, progress: bool = False, labels=None):
+    """A video of saved runs (``closed_loop.npz`` of track, ``trajectory.npz`` of optimize):
+    one file gives one panel, several give a side-by-side video (e.g. LQR | MPC, nominal |
+    mismatched plant). Each panel uses the model its run was simulated in (the recorded MJCF
+    and mismatch), unless ``model_path`` is given, and is captioned from its run: controller,
+    plant, mismatch, and the verdict of the ``summary.json`` beside it; an optimal trajectory
+    is labelled as such. ``labels``: one caption per file (shown as "run")."""
     from quadmj import render
     from quadmj.errors import InputError
+    from quadmj.files import load_mjcf, load_npz
+    from quadmj.render.options import check_flight
     from quadmj.twin import load_model
     from quadmj.variants import Mismatch, make_variant
 
+    if model_path is not None:
+        load_mjcf(model_path)
+    if labels is not None and len(labels) != len(paths):
+        raise InputError(f"give one --label per file: {len(labels)} labels for {len(paths)} files")
     runs = []
-    for p in paths:
-        p = pathlib.Path(p)
-        if not p.is_file():
-            raise InputError(f"closed-loop file not found: {p}")
+    for i, p in enumerate(paths):
+        what = "a closed_loop.npz (quadmj track) or trajectory.npz (quadmj optimize)"
+        data = load_npz(p, what, required=("t", "x"))
+        check_flight(data["x"], data["t"], data.get("x_ref"), data.get("x_opt"), where=str(p))
         try:
-            with np.load(p) as z:
-                data = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
-            raise InputError(f"cannot read {p} as a .npz file: {exc}") from None
-        missing = [k for k in ("t", "x") if k not in data]
-        if missing:
-            raise InputError(
-                f"{p} has no {', '.join(missing)} array (expected the "
-                "closed_loop.npz written by quadmj track)"
-            )
-        mm = Mismatch()
-        if "mismatch" in data:
-            mm = Mismatch(**json.loads(str(data["mismatch"])))
+            mm = Mismatch(**json.loads(str(data["mismatch"]))) if "mismatch" in data else Mismatch()
+        except (ValueError, TypeError) as exc:
+            raise InputError(f"{p}: its mismatch record is not a Mismatch ({exc})") from None
         recorded = str(data["model_path"]) if "model_path" in data else ""
         mpath = model_path or (recorded or None)
         model = make_variant(mm, path=mpath) if not mm.is_nominal else load_model(mpath)
-        controller = str(data.get("controller", "")) or "closed loop"
-        plant = str(data.get("plant", "")) or "mujoco"
         runs.append(
             {
                 "x": data["x"],
                 "t": data["t"],
                 "x_ref": data.get("x_ref"),
                 "x_opt": data.get("x_opt"),
-                "labels": _labels(controller, plant),
+                "u": data.get("u") if data.get("u") is not None and len(data["u"]) else None,
+                "labels": _file_labels(p, data, mm, None if labels is None else labels[i]),
                 "model": model,
             }
         )
@@ -837,6 +835,7 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
                 model=r["model"],
                 x_ref=r["x_ref"],
                 x_opt=r["x_opt"],
+                u=r["u"],
                 labels=r["labels"],
                 options=options,
                 progress=tick if progress else None,
@@ -846,6 +845,42 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
         )
     finally:
         bar.close()
+
+
+def _file_labels(path, data: dict, mismatch, caption: str | None) -> dict:
+    """The captions of a saved run: ``caption``, controller, plant, mismatch and verdict (of
+    the summary.json beside it), or "optimal (Newton)" for an optimize trajectory."""
+    labels = {"run": caption} if caption else {}
+    if "controller" not in data and "cost" in data:  # trajectory.npz of quadmj optimize
+        task = str(data.get("task", "")) or "?"
+        labels.update(
+            trajectory=f"optimal (Newton), task {task}", cost=f"{float(data['cost']):.6g}"
+        )
+        return labels
+    controller = str(data.get("controller", "")) or "closed loop"
+    plant = str(data.get("plant", "")) or "mujoco"
+    labels.update(_labels(controller, plant))
+    if not mismatch.is_nominal:
+        labels["mismatch"] = mismatch.describe()
+    summary = pathlib.Path(path).with_name("summary.json")
+    try:
+        verdict = json.loads(summary.read_text()).get("verdict") if summary.is_file() else None
+    except (OSError, ValueError):
+        verdict = None  # an unreadable summary only loses the caption
+    if verdict:
+        labels["verdict"] = str(verdict)
+    return labels
+
+
+def _check_video_path(path) -> None:
+    """The video's path must name an .mp4 file (checked before the run, not after it)."""
+    from quadmj.errors import InputError
+
+    p = pathlib.Path(path)
+    if p.suffix.lower() != ".mp4":
+        raise InputError(f"the video path must end in .mp4 (H.264 in MP4), got {str(p)!r}")
+    if p.is_dir():
+        raise InputError(f"the video path {str(p)!r} is a directory; expected a .mp4 file")
 
 
 class RunFailed(RuntimeError):
