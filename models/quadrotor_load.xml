@@ -68,6 +68,8 @@
             material="rotor" mass="0"/>
       <site name="rotor_left" pos="-0.05 0 0" size="0.003"/>
       <site name="rotor_right" pos="0.05 0 0" size="0.003"/>
+      <!-- The IMU at the drone's centre of mass, aligned with the body (quadmj.sensors). -->
+      <site name="imu" pos="0 0 0" size="0.002" rgba="0 0 0 0"/>
       <!-- Follows the drone from the side. -->
       <camera name="track" mode="track" pos="0 -0.8 0.0175" xyaxes="1 0 0 0 0.15 1" fovy="21.35"/>
 
@@ -85,4 +87,18 @@
     <motor name="Fl" site="rotor_left" gear="0 0 1 0 0 0"/>
     <motor name="Fr" site="rotor_right" gear="0 0 1 0 0 0"/>
   </actuator>
+
+  <!--
+    Sensors (quadmj.sensors reads them by name; quadmj adds the noise and biases):
+    motion capture of the drone (its position and pitch), a body IMU at the centre of mass
+    (accelerometer: specific force in the body frame, gyro: body rate), and an encoder on
+    the load hinge (the angle of the link relative to the drone, alpha - theta).
+  -->
+  <sensor>
+    <framepos name="mocap_pos" objtype="xbody" objname="drone"/>
+    <jointpos name="mocap_pitch" joint="theta"/>
+    <jointpos name="load_encoder" joint="alpha"/>
+    <accelerometer name="imu_acc" site="imu"/>
+    <gyro name="imu_gyro" site="imu"/>
+  </sensor>
 </mujoco>

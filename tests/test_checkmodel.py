@@ -73,6 +73,7 @@ def test_cli_check_model_exit_codes(tmp_path, capsys):
     bad.write_text("<mujoco><worldbody>")
     assert main(["check-model", "--model", str(bad)]) == 2
     nojoint = _variant_file(tmp_path, 'name="alpha"', 'name="beta"')
+    nojoint.write_text(nojoint.read_text().replace('joint="alpha"', 'joint="beta"'))  # encoder
     assert main(["check-model", "--model", str(nojoint)]) == 2
     assert "no joint named 'alpha'" in capsys.readouterr().err
     assert main(["check-model", "--samples", "-3"]) == 2
