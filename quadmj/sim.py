@@ -54,16 +54,26 @@ class ModelPlant:
         self._p = self.params.as_array()
         self._buf = np.empty((2, NX))
         self.x = np.zeros(NX)
+        self.u_last = np.zeros(2)
 
     def reset(self, x0) -> None:
         self.x = np.array(x0, dtype=float)
+        self.u_last = np.zeros(2)
 
     def step(self, u) -> None:
         rollout_into(self.x, np.asarray(u, dtype=float)[None], self._p, self.dt, self._buf)
         self.x = self._buf[1].copy()
+        self.u_last = np.array(u, dtype=float)
 
     def state(self) -> np.ndarray:
         return self.x.copy()
+
+    def sensor_readings(self) -> np.ndarray:
+        """The clean raw sensor channels [15] (``quadmj.sensors``) computed analytically,
+        under the last applied input (zero before the first step, as in MuJoCo)."""
+        from quadmj.sensors import raw_channels
+
+        return raw_channels(self.x, self.u_last, params=self.params)
 
 
 class MujocoPlant:
@@ -122,6 +132,17 @@ class MujocoPlant:
 
     def state(self) -> np.ndarray:
         return self.map.state(self.data)
+
+    def sensor_readings(self) -> np.ndarray:
+        """The clean raw sensor channels [15] from the MJCF's sensors (``quadmj.sensors``,
+        resolved by name on first use), recomputed at the current state (``mj_forward``:
+        after ``mj_step`` the sensordata belongs to the start of the last substep)."""
+        if getattr(self, "sensor_map", None) is None:
+            from quadmj.sensors import SensorMap
+
+            self.sensor_map = SensorMap(self.model, self.map)
+        mujoco.mj_forward(self.model, self.data)
+        return self.sensor_map.read(self.data)
 
 
 def parse_perturbation(spec: str | Mapping[str, float] | None) -> dict[str, float]:

@@ -1,0 +1,574 @@
+"""State estimation: an extended Kalman filter on the analytic model, at the control rate.
+
+Notation (``quadmj.model``, ``quadmj.sensors``): x [8] state, u [2] input, y [m] a sensor
+set's measurement, h(x, u) its model, dt the control period. Index k counts control
+samples; x_k|k is the estimate after the measurement y_k.
+
+Model (explicit Euler, exactly the design model of the controllers):
+
+  x_k = F(x_k-1, u_k-1) + w_k-1,   F(x, u) = x + dt f(x, u),   w ~ N(0, Q_k-1)
+  y_k = h(x_k, u_k-1) + v_k,       v ~ N(0, R)
+
+(the accelerometer samples under the input that acts, the previous control). A_k = dF/dx,
+B_k = dF/du, H_k = dh/dx are the exact Jacobians of ``quadmj.model`` / ``quadmj.sensors``.
+
+Process noise (``ProcessNoise``), the sum of two documented sources:
+
+  Q = B Sigma_u B' + Gam Sigma_a Gam',   Gam = [dt^2/2 I_4; dt I_4]
+
+  * input noise Sigma_u = diag(force_sum^2, force_diff^2) [N^2]: the rotors do not give the
+    commanded thrust (lag, limits, a rotor arm or mass that differs from the model's);
+  * acceleration noise Sigma_a = diag(accel_x^2, accel_y^2, accel_alpha^2, accel_theta^2)
+    (m/s^2, rad/s^2): white accelerations on (xp, yp, alpha, theta) over a sample
+    (discrete white-noise acceleration model), for unmodelled forces (drag, wind, a heavier
+    load or drone).
+
+EKF step (``update(y, u_prev)``), the textbook form with Joseph's covariance update:
+
+  predict  x- = F(x, u_prev),  P- = A P A' + Q        (skipped on the first sample)
+  update   r = y - h(x-, u_prev),  S = H P- H' + R,  K = P- H' S^-1
+           x = x- + K r,  P = (I - K H) P- (I - K H)' + K R K',  NIS = r' S^-1 r
+
+One step is a single compiled kernel (numba, like the Newton kernels), ~a few us.
+
+Consistency: the normalized estimation error squared NEES_k = e_k' P_k^-1 e_k (e = x -
+x_est) of a consistent filter is chi-square with n = 8 degrees of freedom; its average
+over N samples lies within ``chi2_bounds(n, N)`` with probability 0.95 (``nees``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numba
+import numpy as np
+
+from quadmj import model as qm
+from quadmj.errors import InputError
+from quadmj.io import parse_pairs
+from quadmj.params import Params
+from quadmj.sensors import (
+    H_into,
+    SensorSet,
+    check_sensor_set,
+    h_into,
+    measurement_jacobian,
+)
+
+__all__ = [
+    "ESTIMATORS",
+    "ExtendedKalmanFilter",
+    "LinearKalmanFilter",
+    "Observability",
+    "ProcessNoise",
+    "check_estimator",
+    "check_output_feedback",
+    "chi2_bounds",
+    "nees",
+    "observability",
+]
+
+#: Estimator names ("none": the controller reads the measurement itself, ``full`` only).
+ESTIMATORS = ("ekf", "none")
+
+_jit = numba.njit(cache=True, nogil=True)
+
+
+def check_estimator(name) -> str:
+    """``name`` if it is an estimator (``ESTIMATORS``), else InputError."""
+    if not isinstance(name, str) or name not in ESTIMATORS:
+        raise InputError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {name!r}")
+    return name
+
+
+def check_output_feedback(sensors, estimator) -> tuple[str | None, str]:
+    """Validate a (sensor set, estimator) pair, the campaign axes of output feedback.
+
+    sensors: None (the controller reads the true state, optionally with ``noise_std``) or
+    a ``quadmj.sensors.SENSOR_SETS`` name; estimator: ``ESTIMATORS``. Without an
+    estimator the controller reads y itself, which is a state only for ``full``.
+    """
+    estimator = check_estimator(estimator)
+    if sensors is None:
+        return None, estimator
+    sensors = check_sensor_set(sensors)
+    if estimator == "none" and sensors != "full":
+        raise InputError(
+            f"sensor set {sensors!r} does not measure the whole state: it needs an "
+            "estimator (--estimator ekf); only 'full' runs with --estimator none"
+        )
+    return sensors, estimator
+
+
+@dataclasses.dataclass(frozen=True)
+class ProcessNoise:
+    """Standard deviations of the process noise (see the module docstring).
+
+    force_sum, force_diff [N]: input noise on Fs and Fd; accel_x, accel_y [m/s^2],
+    accel_alpha, accel_theta [rad/s^2]: white accelerations per coordinate.
+    """
+
+    force_sum: float = 0.02
+    force_diff: float = 0.002
+    accel_x: float = 0.3
+    accel_y: float = 0.3
+    accel_alpha: float = 3.0
+    accel_theta: float = 3.0
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise InputError(f"process noise {field.name} must be a number, got {value!r}")
+            if not math.isfinite(value) or value < 0:
+                raise InputError(
+                    f"process noise {field.name} must be a finite std >= 0, got {value!r}"
+                )
+            object.__setattr__(self, field.name, float(value))
+
+    @classmethod
+    def parse(cls, spec) -> ProcessNoise:
+        """``"force_sum=0.05,accel_x=1"`` (or a mapping, or None) -> ProcessNoise."""
+        if isinstance(spec, ProcessNoise):
+            return spec
+        if spec is None:
+            return cls()
+        if isinstance(spec, str):
+            spec = parse_pairs(spec, "process noise")
+        values = {}
+        for key, value in spec.items():
+            if key not in cls.__dataclass_fields__:
+                raise InputError(
+                    f"unknown process noise {key!r}; valid: {', '.join(cls.__dataclass_fields__)}"
+                )
+            try:
+                values[key] = float(value)
+            except (TypeError, ValueError):
+                raise InputError(f"process noise {key} must be a number, got {value!r}") from None
+        return cls(**values)
+
+    def input_cov(self) -> np.ndarray:
+        return np.diag([self.force_sum**2, self.force_diff**2])
+
+    def accel_cov(self) -> np.ndarray:
+        return np.diag([self.accel_x**2, self.accel_y**2, self.accel_alpha**2, self.accel_theta**2])
+
+    def to_dict(self) -> dict[str, float]:
+        return dataclasses.asdict(self)
+
+
+# ----------------------------------------------------------------------------------------
+# Compiled kernels: the generic Kalman algebra, then the two models.
+# ----------------------------------------------------------------------------------------
+
+
+@_jit
+def predict_cov_into(P, A, Qk, T):
+    """P <- A P A' + Qk (symmetrized); T [n, n] scratch."""
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += A[i, k] * P[k, j]
+            T[i, j] = acc
+    for i in range(n):
+        for j in range(i + 1):
+            acc = Qk[i, j]
+            for k in range(n):
+                acc += T[i, k] * A[j, k]
+            P[i, j] = acc
+            P[j, i] = acc
+
+
+@_jit
+def kalman_update_into(x, P, r, H, R):
+    """The measurement update of the module docstring, in place on x [n], P [n, n], with
+    innovation r [m], H [m, n], R [m, m]; returns NIS (inf if S is not positive definite)."""
+    n, m = P.shape[0], H.shape[0]
+    PHt = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for k in range(n):
+                acc += P[i, k] * H[j, k]
+            PHt[i, j] = acc
+    S = np.empty((m, m))
+    for i in range(m):
+        for j in range(i + 1):
+            acc = R[i, j]
+            for k in range(n):
+                acc += H[i, k] * PHt[k, j]
+            S[i, j] = acc
+            S[j, i] = acc
+    # Cholesky S = L L' (lower, in place).
+    for j in range(m):
+        d = S[j, j]
+        for k in range(j):
+            d -= S[j, k] * S[j, k]
+        if not d > 0.0:
+            return np.inf
+        d = np.sqrt(d)
+        S[j, j] = d
+        for i in range(j + 1, m):
+            acc = S[i, j]
+            for k in range(j):
+                acc -= S[i, k] * S[j, k]
+            S[i, j] = acc / d
+    # K' = S^-1 (P H')' by two triangular solves per column of K' (rows of K).
+    K = np.empty((n, m))
+    z = np.empty(m)
+    for i in range(n):
+        for j in range(m):
+            acc = PHt[i, j]
+            for k in range(j):
+                acc -= S[j, k] * z[k]
+            z[j] = acc / S[j, j]
+        for j in range(m - 1, -1, -1):
+            acc = z[j]
+            for k in range(j + 1, m):
+                acc -= S[k, j] * K[i, k]
+            K[i, j] = acc / S[j, j]
+    # NIS = |L^-1 r|^2.
+    nis = 0.0
+    for j in range(m):
+        acc = r[j]
+        for k in range(j):
+            acc -= S[j, k] * z[k]
+        z[j] = acc / S[j, j]
+        nis += z[j] * z[j]
+    for i in range(n):
+        acc = 0.0
+        for j in range(m):
+            acc += K[i, j] * r[j]
+        x[i] += acc
+    # Joseph form: P = (I - K H) P (I - K H)' + K R K'.
+    IKH = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 1.0 if i == j else 0.0
+            for k in range(m):
+                acc -= K[i, k] * H[k, j]
+            IKH[i, j] = acc
+    T = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += IKH[i, k] * P[k, j]
+            T[i, j] = acc
+    KR = np.empty((n, m))
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += K[i, k] * R[k, j]
+            KR[i, j] = acc
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(n):
+                acc += T[i, k] * IKH[j, k]
+            for k in range(m):
+                acc += KR[i, k] * K[j, k]
+            P[i, j] = acc
+            P[j, i] = acc
+    return nis
+
+
+@_jit
+def quad_ekf_step(x, P, u, y, p, dt, G, Su, Sa, R, predict):
+    """One EKF step of the quadrotor in place on x [8], P [8, 8] (module docstring);
+    G [m, 15] the sensor set, Su [2, 2], Sa [4, 4] process noise, R [m, m]. Returns NIS."""
+    n, m = 8, G.shape[0]
+    f = np.empty(n)
+    if predict:
+        A = np.empty((n, n))
+        B = np.empty((n, 2))
+        qm.jacobians_into(x, u, p, dt, A, B)
+        xn = np.empty(n)
+        qm.step_into(x, u, p, dt, xn)
+        for i in range(n):
+            x[i] = xn[i]
+        Qk = np.zeros((n, n))
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for a in range(2):
+                    for b in range(2):
+                        acc += B[i, a] * Su[a, b] * B[j, b]
+                Qk[i, j] = acc
+        # Gam = [dt^2/2 I_4; dt I_4]: coordinate c drives rows c and c + 4.
+        h2 = 0.5 * dt * dt
+        for a in range(4):
+            for b in range(4):
+                s = Sa[a, b]
+                Qk[a, b] += h2 * h2 * s
+                Qk[a, 4 + b] += h2 * dt * s
+                Qk[4 + a, b] += dt * h2 * s
+                Qk[4 + a, 4 + b] += dt * dt * s
+        predict_cov_into(P, A, Qk, np.empty((n, n)))
+    raw = np.empty(15)
+    yhat = np.empty(m)
+    h_into(x, u, p, G, f, raw, yhat)
+    H = np.empty((m, n))
+    H_into(x, u, p, G, f, np.empty((n, n)), np.empty((n, 2)), np.empty((15, n)), H)
+    r = np.empty(m)
+    for i in range(m):
+        r[i] = y[i] - yhat[i]
+    return kalman_update_into(x, P, r, H, R)
+
+
+@_jit
+def linear_kf_step(x, P, u, y, A, B, C, Q, R, predict):
+    """One step of the same filter on x+ = A x + B u + w, y = C x + v (in place)."""
+    n, m = x.shape[0], C.shape[0]
+    if predict:
+        xn = np.empty(n)
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += A[i, j] * x[j]
+            for j in range(B.shape[1]):
+                acc += B[i, j] * u[j]
+            xn[i] = acc
+        for i in range(n):
+            x[i] = xn[i]
+        predict_cov_into(P, A, Q, np.empty((n, n)))
+    r = np.empty(m)
+    for i in range(m):
+        acc = y[i]
+        for j in range(n):
+            acc -= C[i, j] * x[j]
+        r[i] = acc
+    return kalman_update_into(x, P, r, C, R)
+
+
+# ----------------------------------------------------------------------------------------
+# Filters.
+# ----------------------------------------------------------------------------------------
+
+
+def _check_cov(P, n: int, name: str) -> np.ndarray:
+    try:
+        P = np.array(P, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a numeric [{n}, {n}] matrix or [{n}] std") from None
+    if P.shape == (n,):
+        P = np.diag(P**2)  # a vector is read as standard deviations
+    if P.shape != (n, n) or not np.all(np.isfinite(P)):
+        raise InputError(f"{name} must be a finite [{n}, {n}] covariance (or [{n}] std)")
+    P = 0.5 * (P + P.T)
+    if np.min(np.linalg.eigvalsh(P)) < -1e-10 * np.abs(P).max():
+        raise InputError(f"{name} must be positive semi-definite")
+    return P
+
+
+class _KalmanBase:
+    """Shared interface: ``reset(x0_guess, P0)``, ``x = update(y, u_prev)``, ``.x``,
+    ``.P``, ``.nis`` (of the last update), ``.stats`` (per-step wall times [us])."""
+
+    name = "kf"
+    n = 0
+    m = 0
+
+    def reset(self, x0_guess, P0) -> None:
+        x0 = np.array(x0_guess, dtype=float)
+        if x0.shape != (self.n,) or not np.all(np.isfinite(x0)):
+            raise InputError(f"x0_guess must be a finite [{self.n}] state, got {x0.shape}")
+        self.x = np.ascontiguousarray(x0)
+        self.P = np.ascontiguousarray(_check_cov(P0, self.n, "P0"))
+        self.nis = float("nan")
+        self._first = True
+        self.stats = {"step_time_us": []}
+
+    def update(self, y, u_prev) -> np.ndarray:
+        """Fuse the measurement y [m] taken under the input u_prev [2] (applied since the
+        previous update, which it predicts over); returns the estimate x_k|k (a copy)."""
+        t0 = time.perf_counter()
+        y = np.asarray(y, dtype=float)
+        u = np.asarray(u_prev, dtype=float)
+        if y.shape != (self.m,):
+            raise InputError(f"y must have shape ({self.m},), got {y.shape}")
+        self.nis = self._step(y, u, not self._first)
+        self._first = False
+        self.stats["step_time_us"].append((time.perf_counter() - t0) * 1e6)
+        return self.x.copy()
+
+    def _step(self, y, u, predict: bool) -> float:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class ExtendedKalmanFilter(_KalmanBase):
+    """The EKF of the module docstring for a ``quadmj.sensors.SensorSet``.
+
+    sensors: a SensorSet (or a set name, default noise); dt: control period [s]; params:
+    the design model's parameters; process_noise: ``ProcessNoise``; R: the filter's
+    measurement covariance [m, m] (default the sensor set's true white-noise R).
+    """
+
+    name = "ekf"
+    n = qm.NX
+
+    def __init__(
+        self,
+        sensors: SensorSet | str,
+        *,
+        dt: float,
+        params: Params | None = None,
+        process_noise: ProcessNoise | None = None,
+        R=None,
+    ) -> None:
+        self.sensors = SensorSet(sensors) if isinstance(sensors, str) else sensors
+        if not isinstance(self.sensors, SensorSet):
+            raise InputError(f"sensors must be a SensorSet or a set name, got {sensors!r}")
+        self.dt = qm.check_dt(dt)
+        self.params = params or Params()
+        self.process_noise = ProcessNoise.parse(process_noise)
+        self.m = self.sensors.m
+        self._p = self.params.as_array()
+        self._G = np.ascontiguousarray(self.sensors.G)
+        self._Su = self.process_noise.input_cov()
+        self._Sa = self.process_noise.accel_cov()
+        self.R = np.ascontiguousarray(
+            self.sensors.R if R is None else _check_cov(R, self.m, "R"), dtype=float
+        )
+        if np.min(np.linalg.eigvalsh(self.R)) <= 0:
+            raise InputError(
+                "the measurement covariance R must be positive definite (a sensor set with "
+                "zero noise needs an explicit R for the filter)"
+            )
+        self.reset(np.zeros(self.n), np.eye(self.n))
+
+    def _step(self, y, u, predict: bool) -> float:
+        return quad_ekf_step(
+            self.x, self.P, u, y, self._p, self.dt, self._G, self._Su, self._Sa, self.R, predict
+        )
+
+
+class LinearKalmanFilter(_KalmanBase):
+    """The same filter (same compiled algebra) on x+ = A x + B u + w, y = C x + v; Q [n, n]
+    and R [m, m] the noise covariances. For tests against an independent Kalman filter."""
+
+    name = "kf"
+
+    def __init__(self, A, B, C, Q, R) -> None:
+        self.A = np.ascontiguousarray(A, dtype=float)
+        self.n = self.A.shape[0]
+        self.B = np.ascontiguousarray(B, dtype=float).reshape(self.n, -1)
+        self.C = np.ascontiguousarray(C, dtype=float).reshape(-1, self.n)
+        self.m = self.C.shape[0]
+        self.Q = np.ascontiguousarray(_check_cov(Q, self.n, "Q"))
+        self.R = np.ascontiguousarray(_check_cov(R, self.m, "R"))
+        self.reset(np.zeros(self.n), np.eye(self.n))
+
+    def _step(self, y, u, predict: bool) -> float:
+        return linear_kf_step(self.x, self.P, u, y, self.A, self.B, self.C, self.Q, self.R, predict)
+
+
+# ----------------------------------------------------------------------------------------
+# Consistency.
+# ----------------------------------------------------------------------------------------
+
+
+def nees(x_true, x_est, P) -> np.ndarray:
+    """NEES_k = e_k' P_k^-1 e_k [N] for e = x_true - x_est [N, n], P [N, n, n]."""
+    e = np.asarray(x_true, float) - np.asarray(x_est, float)
+    sol = np.linalg.solve(np.asarray(P, float), e[..., None])[..., 0]
+    return np.einsum("ki,ki->k", e, sol)
+
+
+def chi2_bounds(n: int, N: int, *, level: float = 0.95) -> tuple[float, float]:
+    """Two-sided bounds of the average of N independent chi-square(n) samples."""
+    from scipy.stats import chi2
+
+    a = (1.0 - level) / 2.0
+    return float(chi2.ppf(a, n * N) / N), float(chi2.ppf(1.0 - a, n * N) / N)
+
+
+# ----------------------------------------------------------------------------------------
+# Observability along a trajectory.
+# ----------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Observability:
+    """The observability Gramian of a sensor set over sliding windows of a trajectory.
+
+    t: [W] start of each window [s]; rank: [W] numerical rank of the Gramian (relative
+    tolerance ``tol``); cond: [W] its condition number; crb: [W, 8] sqrt(diag(Wo^-1)),
+    the standard deviation of each state estimated from one window of measurements alone
+    (no prior, no process noise; inf where the Gramian is singular) in the state's units.
+    """
+
+    sensor_set: str
+    window_s: float
+    t: np.ndarray
+    rank: np.ndarray
+    cond: np.ndarray
+    crb: np.ndarray
+
+    @property
+    def observable(self) -> bool:
+        """Full rank (8) in every window."""
+        return bool(np.all(self.rank == qm.NX))
+
+
+def observability(
+    sensors: SensorSet | str,
+    X,
+    U,
+    *,
+    dt: float,
+    params: Params | None = None,
+    window: float = 0.5,
+    stride: float = 1.0,
+    H=None,
+    tol: float = 1e-12,
+) -> Observability:
+    """Gramians Wo = sum_j Phi_j' H_j' R^-1 H_j Phi_j over windows of ``window`` s every
+    ``stride`` s along X [T+1, 8], U [T, 2] (Phi_j = A_j-1 ... A_k0 of the Euler model,
+    H_j = dh/dx at (x_j, u_j-1)). ``H`` [T, m, 8] overrides the sensor set's Jacobians
+    (for sub-sets of its channels), with R = I then."""
+    sset = SensorSet(sensors) if isinstance(sensors, str) else sensors
+    dt = qm.check_dt(dt)
+    X = qm.as_float_array(X, "X", (qm.NX,), "states [T+1, 8]")
+    U = qm.as_float_array(U, "U", (qm.NU,), "inputs [T, 2]")
+    if X.ndim != 2 or U.ndim != 2 or len(X) != len(U) + 1:
+        raise InputError(f"X must be [T+1, 8] and U [T, 2], got {X.shape}, {U.shape}")
+    A, _ = qm.jacobians(X[:-1], U, dt=dt, params=params)
+    if H is None:
+        H = measurement_jacobian(sset.name, X[1:], U, params=params)
+        Ri = np.linalg.inv(sset.R)
+    else:
+        H = np.asarray(H, dtype=float)
+        Ri = np.eye(H.shape[1])
+    w = max(1, round(window / dt))
+    s = max(1, round(stride / dt))
+    starts = list(range(0, len(U) - w + 1, s))
+    ranks, conds, crbs = [], [], []
+    for k0 in starts:
+        Wo = np.zeros((qm.NX, qm.NX))
+        Phi = np.eye(qm.NX)
+        for j in range(k0, k0 + w):
+            Phi = A[j] @ Phi  # y_j+1 sees x_j+1 = Phi x_k0
+            HP = H[j] @ Phi
+            Wo += HP.T @ Ri @ HP
+        ev = np.linalg.eigvalsh(Wo)
+        rank = int(np.sum(ev > tol * ev.max()))
+        ranks.append(rank)
+        conds.append(float(ev.max() / ev.min()) if ev.min() > 0 else float("inf"))
+        if rank == qm.NX:
+            crbs.append(np.sqrt(np.diag(np.linalg.inv(Wo))))
+        else:
+            crbs.append(np.full(qm.NX, np.inf))
+    return Observability(
+        sensor_set=sset.name,
+        window_s=w * dt,
+        t=np.array(starts) * dt,
+        rank=np.array(ranks),
+        cond=np.array(conds),
+        crb=np.array(crbs),
+    )
