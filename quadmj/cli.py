@@ -111,6 +111,10 @@ def _track_settings(args: argparse.Namespace):
         mismatch=Mismatch.parse(args.mismatch),
         noise_std=args.noise,
         seed=args.seed,
+        sensors=args.sensors,
+        estimator=args.estimator,
+        sensor_noise=args.sensor_noise,
+        process_noise=args.process_noise,
     )
     mpc = MPCSettings(horizon=args.horizon, weights=args.mpc_weights)
     ics = () if args.no_ics else (tuple(args.ic) if args.ic else DEFAULT_ICS)
@@ -233,6 +237,19 @@ def _cmd_track(args: argparse.Namespace) -> int:
                 f"{summary['real_time_factor']:.0f}x real time",
             ),
         ]
+        if "estimation" in m:
+            est = m["estimation"]
+            text = (
+                f"{est['sensor_set']}, {est['estimator']}: rms xp {est['rms']['xp'] * 1e3:.2f} mm, "
+                f"alpha {est['rms']['alpha'] * 1e3:.2f} mrad"
+            )
+            if "nees" in est:
+                lo, hi = est["nees"]["bounds"]
+                text += (
+                    f"; NEES {est['nees']['mean']:.3g} ({est['nees']['verdict']}, "
+                    f"[{lo:.2f}, {hi:.2f}]); {est['step_time_us']['p50']:.1f} us/step"
+                )
+            rows.append(("estimation", text))
         if "solve_time_ms" in m:
             s_ = m["solve_time_ms"]
             rows.append(
@@ -445,6 +462,30 @@ def _build_parser() -> argparse.ArgumentParser:
         help="Gaussian sensor noise std on every state (default 0)",
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    # Output feedback (quadmj.sensors, quadmj.estimation).
+    p.add_argument(
+        "--sensors",
+        choices=("full", "pose+encoder", "pose+imu"),
+        help="measure with these sensors and control the estimate (default: the true state)",
+    )
+    p.add_argument(
+        "--estimator",
+        choices=("ekf", "none"),
+        default="ekf",
+        help="state estimator for --sensors (default ekf; none only with full)",
+    )
+    p.add_argument(
+        "--sensor-noise",
+        metavar="NAME=VALUE,...",
+        help="sensor noise stds: position, pitch, encoder, accel, gyro, accel_bias, "
+        "gyro_bias, velocity, rate, scale (x defaults); 'off' for none",
+    )
+    p.add_argument(
+        "--process-noise",
+        metavar="NAME=VALUE,...",
+        help="EKF process noise stds: force_sum, force_diff, accel_x, accel_y, "
+        "accel_alpha, accel_theta",
+    )
     p.add_argument(
         "--no-integral", action="store_true", help="plain TV-LQR (the report's), no integral action"
     )

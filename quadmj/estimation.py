@@ -62,10 +62,13 @@ __all__ = [
     "ExtendedKalmanFilter",
     "LinearKalmanFilter",
     "Observability",
+    "OutputFeedback",
     "ProcessNoise",
     "check_estimator",
     "check_output_feedback",
     "chi2_bounds",
+    "estimation_metrics",
+    "make_output_feedback",
     "nees",
     "observability",
 ]
@@ -184,9 +187,10 @@ def predict_cov_into(P, A, Qk, T):
 
 
 @_jit
-def kalman_update_into(x, P, r, H, R):
-    """The measurement update of the module docstring, in place on x [n], P [n, n], with
-    innovation r [m], H [m, n], R [m, m]; returns NIS (inf if S is not positive definite)."""
+def kalman_update_into(x, P, r, H, R, update_P=True):
+    """The measurement update of the module docstring, in place on x [n] (and P [n, n]
+    when ``update_P``), with innovation r [m], H [m, n], R [m, m]; returns NIS (r' S^-1 r;
+    inf if S is not positive definite)."""
     n, m = P.shape[0], H.shape[0]
     PHt = np.empty((n, m))
     for i in range(n):
@@ -244,6 +248,8 @@ def kalman_update_into(x, P, r, H, R):
         for j in range(m):
             acc += K[i, j] * r[j]
         x[i] += acc
+    if not update_P:
+        return nis
     # Joseph form: P = (I - K H) P (I - K H)' + K R K'.
     IKH = np.empty((n, n))
     for i in range(n):
@@ -279,9 +285,11 @@ def kalman_update_into(x, P, r, H, R):
 
 
 @_jit
-def quad_ekf_step(x, P, u, y, p, dt, G, Su, Sa, R, predict):
+def quad_ekf_step(x, P, u, y, p, dt, G, Su, Sa, R, predict, iterations=1):
     """One EKF step of the quadrotor in place on x [8], P [8, 8] (module docstring);
-    G [m, 15] the sensor set, Su [2, 2], Sa [4, 4] process noise, R [m, m]. Returns NIS."""
+    G [m, 15] the sensor set, Su [2, 2], Sa [4, 4] process noise, R [m, m]. Returns NIS.
+    ``iterations`` > 1: the iterated EKF (Gauss-Newton on the update, relinearizing h at
+    each iterate x_i: x_i+1 = x- + K_i (y - h(x_i) - H_i (x- - x_i)))."""
     n, m = 8, G.shape[0]
     f = np.empty(n)
     if predict:
@@ -312,13 +320,29 @@ def quad_ekf_step(x, P, u, y, p, dt, G, Su, Sa, R, predict):
         predict_cov_into(P, A, Qk, np.empty((n, n)))
     raw = np.empty(15)
     yhat = np.empty(m)
-    h_into(x, u, p, G, f, raw, yhat)
     H = np.empty((m, n))
-    H_into(x, u, p, G, f, np.empty((n, n)), np.empty((n, 2)), np.empty((15, n)), H)
     r = np.empty(m)
-    for i in range(m):
-        r[i] = y[i] - yhat[i]
-    return kalman_update_into(x, P, r, H, R)
+    scratch_A, scratch_B, scratch_H = np.empty((n, n)), np.empty((n, 2)), np.empty((15, n))
+    prior = x.copy()
+    xi = x.copy()
+    nis = 0.0
+    for it in range(iterations):
+        h_into(xi, u, p, G, f, raw, yhat)
+        H_into(xi, u, p, G, f, scratch_A, scratch_B, scratch_H, H)
+        for i in range(m):
+            acc = y[i] - yhat[i]
+            for j in range(n):
+                acc -= H[i, j] * (prior[j] - xi[j])
+            r[i] = acc
+        for i in range(n):
+            x[i] = prior[i]
+        last = it == iterations - 1
+        v = kalman_update_into(x, P, r, H, R, last)
+        if it == 0:
+            nis = v
+        for i in range(n):
+            xi[i] = x[i]
+    return nis
 
 
 @_jit
@@ -366,15 +390,23 @@ def _check_cov(P, n: int, name: str) -> np.ndarray:
     return P
 
 
+#: Default initial standard deviations of the quadrotor EKF [8]: the start is known to a
+#: few cm, the angles to 0.5 rad, the velocities to 0.5 m/s, the rates to 3 rad/s.
+P0_STD = (0.05, 0.05, 0.5, 0.5, 0.5, 0.5, 3.0, 3.0)
+
+
 class _KalmanBase:
-    """Shared interface: ``reset(x0_guess, P0)``, ``x = update(y, u_prev)``, ``.x``,
+    """Shared interface: ``reset(x0_guess, P0=None)``, ``x = update(y, u_prev)``, ``.x``,
     ``.P``, ``.nis`` (of the last update), ``.stats`` (per-step wall times [us])."""
 
     name = "kf"
     n = 0
     m = 0
+    P0_default: np.ndarray | None = None
 
-    def reset(self, x0_guess, P0) -> None:
+    def reset(self, x0_guess, P0=None) -> None:
+        if P0 is None:
+            P0 = self.P0_default if self.P0_default is not None else np.eye(self.n)
         x0 = np.array(x0_guess, dtype=float)
         if x0.shape != (self.n,) or not np.all(np.isfinite(x0)):
             raise InputError(f"x0_guess must be a finite [{self.n}] state, got {x0.shape}")
@@ -406,7 +438,8 @@ class ExtendedKalmanFilter(_KalmanBase):
 
     sensors: a SensorSet (or a set name, default noise); dt: control period [s]; params:
     the design model's parameters; process_noise: ``ProcessNoise``; R: the filter's
-    measurement covariance [m, m] (default the sensor set's true white-noise R).
+    measurement covariance [m, m] (default the sensor set's true white-noise R); P0: the
+    initial covariance used by ``reset(x0_guess)`` (default ``P0_STD``).
     """
 
     name = "ekf"
@@ -420,7 +453,15 @@ class ExtendedKalmanFilter(_KalmanBase):
         params: Params | None = None,
         process_noise: ProcessNoise | None = None,
         R=None,
+        P0=None,
+        iterations: int = 1,
     ) -> None:
+        if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)):
+            raise InputError(f"iterations must be an integer >= 1, got {iterations!r}")
+        if not 1 <= iterations <= 20:
+            raise InputError(f"iterations must be in 1..20, got {iterations}")
+        self.iterations = int(iterations)
+        self.P0_default = _check_cov(P0_STD if P0 is None else P0, qm.NX, "P0")
         self.sensors = SensorSet(sensors) if isinstance(sensors, str) else sensors
         if not isinstance(self.sensors, SensorSet):
             raise InputError(f"sensors must be a SensorSet or a set name, got {sensors!r}")
@@ -440,11 +481,22 @@ class ExtendedKalmanFilter(_KalmanBase):
                 "the measurement covariance R must be positive definite (a sensor set with "
                 "zero noise needs an explicit R for the filter)"
             )
-        self.reset(np.zeros(self.n), np.eye(self.n))
+        self.reset(np.zeros(self.n))
 
     def _step(self, y, u, predict: bool) -> float:
         return quad_ekf_step(
-            self.x, self.P, u, y, self._p, self.dt, self._G, self._Su, self._Sa, self.R, predict
+            self.x,
+            self.P,
+            u,
+            y,
+            self._p,
+            self.dt,
+            self._G,
+            self._Su,
+            self._Sa,
+            self.R,
+            predict,
+            self.iterations,
         )
 
 
@@ -572,3 +624,124 @@ def observability(
         cond=np.array(conds),
         crb=np.array(crbs),
     )
+
+
+# ----------------------------------------------------------------------------------------
+# The estimator in the closed loop.
+# ----------------------------------------------------------------------------------------
+
+
+class OutputFeedback:
+    """Sensors and an estimator inside ``quadmj.sim.run_closed_loop``.
+
+    ``start(x_guess, seed)`` resets both (the estimator starts at ``x_guess``, e.g. the
+    optimal trajectory's first state: it does not know the perturbation); ``observe(k,
+    plant, u_prev)`` measures the plant (``plant.sensor_readings()``), updates the
+    estimate with the input applied since the last sample (zeros at k = 0, as the twin) and
+    returns the state the controller reads; ``arrays(n)`` the records of samples 0..n-1:
+    y [n, m], x_est [n, 8], est_std [n, 8] (sqrt diag P), P [n, 8, 8], nis [n].
+    """
+
+    def __init__(self, sensors, estimator, steps: int) -> None:
+        self.sensors = sensors
+        self.estimator = estimator
+        m = sensors.set.m
+        self.Y = np.full((steps + 1, m), np.nan)
+        self.Xe = np.full((steps + 1, qm.NX), np.nan)
+        self.P = np.full((steps + 1, qm.NX, qm.NX), np.nan)
+        self.nis = np.full(steps + 1, np.nan)
+
+    def start(self, x_guess, seed: int) -> None:
+        self.sensors.reset(seed)
+        if self.estimator is not None:
+            self.estimator.reset(x_guess)
+
+    def observe(self, k: int, plant, u_prev) -> np.ndarray:
+        y = self.sensors.measure(plant.sensor_readings())
+        self.Y[k] = y
+        if self.estimator is None:  # the full set: the controller reads y itself
+            self.Xe[k] = y
+            return y
+        u = np.zeros(qm.NU) if u_prev is None else u_prev
+        x = self.estimator.update(y, u)
+        self.Xe[k] = x
+        self.P[k] = self.estimator.P
+        self.nis[k] = self.estimator.nis
+        return x
+
+    def arrays(self, n: int) -> dict:
+        std = np.sqrt(np.maximum(np.diagonal(self.P[:n], axis1=1, axis2=2), 0.0))
+        return {
+            "y": self.Y[:n],
+            "x_est": self.Xe[:n],
+            "est_std": std,
+            "P": self.P[:n],
+            "nis": self.nis[:n],
+            "sensor_set": self.sensors.name,
+            "sensor_channels": self.sensors.set.channels,
+            "estimator": getattr(self.estimator, "name", "none"),
+            "estimator_stats": dict(getattr(self.estimator, "stats", {})),
+        }
+
+
+def make_output_feedback(scenario, *, dt: float, params: Params | None = None) -> dict:
+    """The ``sensors=`` and ``estimator=`` arguments of ``run_closed_loop`` for a
+    ``quadmj.sim.Scenario`` (empty when it reads the true state)."""
+    from quadmj.sensors import Sensors
+
+    if getattr(scenario, "sensors", None) is None:
+        return {}
+    sset = SensorSet(scenario.sensors, noise=scenario.sensor_noise)
+    estimator = None
+    if scenario.estimator == "ekf":
+        estimator = ExtendedKalmanFilter(
+            sset, dt=dt, params=params, process_noise=scenario.process_noise
+        )
+    return {"sensors": Sensors(sset, seed=scenario.seed), "estimator": estimator}
+
+
+def estimation_metrics(cl, *, after: float = 5.0, level: float = 0.95) -> dict:
+    """Estimation error x_est - x of a closed loop (RMS per state over the run and after
+    ``after`` s, max), NEES (mean, its two-sided ``level`` bounds for a consistent filter,
+    and the verdict: consistent, conservative = below, optimistic = above), NIS (mean and
+    bounds) and the estimator's step time [us]. The bounds treat the samples as independent
+    (they are correlated in time), so read the verdict as a figure, not a test."""
+    e = cl.x_est - cl.x
+    ok = np.all(np.isfinite(e), axis=1)
+    late = ok & (cl.t >= after)
+    names = qm.STATE_NAMES
+    out: dict = {
+        "sensor_set": cl.sensor_set,
+        "estimator": cl.estimator,
+        "channels": list(cl.sensor_channels),
+        "rms": {n: float(np.sqrt(np.mean(e[ok, i] ** 2))) for i, n in enumerate(names)},
+        "rms_after": {
+            "after": after,
+            **{
+                n: float(np.sqrt(np.mean(e[late, i] ** 2))) if late.any() else None
+                for i, n in enumerate(names)
+            },
+        },
+        "max": {n: float(np.max(np.abs(e[ok, i]))) for i, n in enumerate(names)},
+    }
+    if cl.estimator != "none":
+        good = ok & np.all(np.isfinite(cl.P.reshape(len(cl.P), -1)), axis=1)
+        values = nees(cl.x[good], cl.x_est[good], cl.P[good])
+        lo, hi = chi2_bounds(qm.NX, int(good.sum()), level=level)
+        mean = float(values.mean())
+        verdict = (
+            "consistent" if lo <= mean <= hi else ("conservative" if mean < lo else "optimistic")
+        )
+        m = cl.y.shape[1]
+        nis = cl.nis[np.isfinite(cl.nis)]
+        nlo, nhi = chi2_bounds(m, len(nis), level=level)
+        times = np.asarray(cl.estimator_stats.get("step_time_us", []), dtype=float)
+        out.update(
+            nees={"mean": mean, "bounds": [lo, hi], "dof": qm.NX, "verdict": verdict},
+            nis={"mean": float(nis.mean()), "bounds": [nlo, nhi], "dof": m},
+            step_time_us={
+                "p50": float(np.median(times)) if times.size else None,
+                "p99": float(np.percentile(times, 99)) if times.size else None,
+            },
+        )
+    return out

@@ -93,6 +93,10 @@ def tracking_metrics(
     if u_min is not None and u_max is not None and len(cl.u):
         lo, hi = np.asarray(u_min, float), np.asarray(u_max, float)
         out["max_input_violation"] = float(np.max(np.maximum(np.maximum(lo - cl.u, cl.u - hi), 0)))
+    if getattr(cl, "x_est", None) is not None:  # output feedback (quadmj.estimation)
+        from quadmj.estimation import estimation_metrics
+
+        out["estimation"] = estimation_metrics(cl, after=after)
     st = cl.controller_stats
     if "solve_time_ms" in st:
         out["solve_time_ms"] = percentiles(st["solve_time_ms"])

@@ -5,7 +5,7 @@ inputs; optionally intermediate iterates), ``plot_armijo`` (cost along the step 
 the sufficient-decrease line), ``plot_convergence`` (descent-direction norm and cost along
 the iterations, semilog). Tracking (chapter 4): ``plot_tracking`` (closed loop vs optimal),
 ``plot_tracking_errors`` (errors for several initial conditions), ``plot_inputs`` (inputs
-with their bounds).
+with their bounds); output feedback: ``plot_estimation`` (true vs estimated states).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from quadmj.model import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 __all__ = [
     "plot_armijo",
     "plot_convergence",
+    "plot_estimation",
     "plot_inputs",
     "plot_tracking",
     "plot_tracking_errors",
@@ -271,4 +272,39 @@ def plot_inputs(path, t, u, u_opt, *, lower=None, upper=None, title: str) -> pat
         _label(ax, 8 + j)
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel("t [s]")
+    return _save(fig, path)
+
+
+def plot_estimation(path, t, x, x_est, est_std, *, title: str) -> pathlib.Path:
+    """Output feedback: true states x [N, 8] against the estimates x_est [N, 8] with their
+    +-2 sigma band (est_std [N, 8]), and the estimation errors below each state."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(
+        8, 2, figsize=(11, 14), sharex=True, constrained_layout=True, height_ratios=[2, 1] * 4
+    )
+    fig.suptitle(title)
+    t = np.asarray(t)
+    for i in range(8):
+        ax = axes[2 * (i // 2), i % 2]
+        ex = axes[2 * (i // 2) + 1, i % 2]
+        ax.plot(t, x[:, i], color=_COLORS["sys"], lw=1.4, label="true")
+        ax.plot(t, x_est[:, i], color=_COLORS["opt"], ls="--", lw=1.2, label="estimate")
+        err = x_est[:, i] - x[:, i]
+        ex.plot(t, err, color=_COLORS["ref"], lw=1.0, label="error")
+        if est_std is not None and np.any(np.isfinite(est_std[:, i])):
+            band = 2.0 * est_std[:, i]
+            ex.fill_between(
+                t, -band, band, color=_COLORS["bound"], alpha=0.3, lw=0, label="2 sigma"
+            )
+            late = np.isfinite(band) & (t >= t[-1] * 0.2)
+            if late.any():  # the start's large sigma would flatten the rest
+                lim = 3.0 * max(np.nanmax(band[late]), np.nanmax(np.abs(err[late])))
+                ex.set_ylim(-lim, lim)
+        _label(ax, i)
+        ex.set_ylabel("error")
+        ex.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[1, 0].legend(fontsize=8, loc="upper right")
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
     return _save(fig, path)

@@ -21,12 +21,16 @@ the analytic model, runs it closed loop on the plant and writes
                    dt []; controller, plant, status, task (strings); mismatch (JSON of
                    the plant's ``Mismatch``) and model_path (the MJCF, '' for the shipped
                    twin), so that ``quadmj render`` films the same model; ic_labels [n],
-                   ic_errors [n, N+1, 8] the errors x - x* of the extra initial conditions
+                   ic_errors [n, N+1, 8] the errors x - x* of the extra initial conditions;
+                   with sensors: y [N+1, m] measurements, sensor_channels [m], sensor_set,
+                   estimator, x_est [N+1, 8] estimates (what the controller read),
+                   est_std [N+1, 8] their standard deviations, nis [N+1]
   summary.json     controller, plant, status, final_error, max_error, rms_error [m]
                    (position error), the other metrics (``quadmj.metrics``), for MPC
                    solve_time_ms {p50, p99, max} and OSQP iterations, the scenario, the
                    optimization's cost and time, and every initial condition's metrics
   tracking.png, tracking_errors.png, inputs.png   (``plots=True``)
+  estimation.png   with sensors (``Scenario.sensors``): true vs estimated states
   the video (``video=``, see ``quadmj.render``)
 
 Every file is written atomically (``quadmj.io``).
@@ -338,6 +342,12 @@ class TrackRun:
             ],
             "files": {k: str(v) for k, v in self.files.items()},
         }
+        if "estimation" in m:
+            out["sensors"] = self.settings.scenario.sensors
+            out["estimator"] = self.settings.scenario.estimator
+            out["sensor_noise"] = self.settings.scenario.sensor_noise.to_dict()
+            out["process_noise"] = self.settings.scenario.process_noise.to_dict()
+            out["estimation"] = m["estimation"]
         if "solve_time_ms" in m:
             out["solve_time_ms"] = m["solve_time_ms"]
             out["osqp_iterations"] = m["osqp_iterations"]
@@ -399,6 +409,7 @@ def track(
     """
     import time
 
+    from quadmj.estimation import make_output_feedback
     from quadmj.metrics import tracking_metrics
     from quadmj.sim import hold_last, run_closed_loop
     from quadmj.tracking import TrackingWeights, design_tracking
@@ -456,6 +467,7 @@ def track(
                 noise_std=scenario.noise_std,
                 seed=scenario.seed,
                 progress=tick,
+                **make_output_feedback(scenario, dt=task.dt, params=task.params),
             )
         finally:
             bar.close()
@@ -498,6 +510,16 @@ def track(
             len(ic_runs), n, 8
         ),
     }
+    if cl.x_est is not None:  # output feedback: the measurements and the estimates
+        arrays.update(
+            y=cl.y,
+            x_est=cl.x_est,
+            est_std=cl.est_std,
+            nis=cl.nis,
+            sensor_set=np.array(cl.sensor_set),
+            sensor_channels=np.array(cl.sensor_channels),
+            estimator=np.array(cl.estimator),
+        )
     files["closed_loop"] = save_npz(out / "closed_loop.npz", arrays)
     if plots:
         t0 = time.perf_counter()
@@ -665,7 +687,18 @@ def write_track_plots(out: pathlib.Path, run: TrackRun) -> dict[str, pathlib.Pat
     for ic, c, _ in run.ic_runs:
         errors[_ic_label(ic)] = c.error
     bounds = (st.mpc.u_min, st.mpc.u_max) if st.controller == "mpc" else (None, None)
-    return {
+    extra = {}
+    if cl.x_est is not None:
+        extra["estimation_plot"] = plots.plot_estimation(
+            out / "estimation.png",
+            cl.t,
+            cl.x,
+            cl.x_est,
+            cl.est_std if cl.estimator != "none" else None,
+            title=f"Task {run.task.name}: {label}, {cl.sensor_set} sensors, "
+            f"{cl.estimator.upper()} estimate vs true state",
+        )
+    return extra | {
         "tracking_plot": plots.plot_tracking(
             out / "tracking.png",
             cl.t,

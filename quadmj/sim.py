@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Mapping
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -183,8 +184,22 @@ class Scenario:
     mismatch: Mismatch = dataclasses.field(default_factory=Mismatch)
     noise_std: float | tuple[float, ...] = 0.0
     seed: int = 0
+    # Output feedback (``quadmj.sensors``, ``quadmj.estimation``): sensors None reads the
+    # true state (+ noise_std); else a sensor set read through an estimator ("ekf", or
+    # "none" for "full"), with its SensorNoise and the filter's ProcessNoise.
+    sensors: str | None = None
+    estimator: str = "ekf"
+    sensor_noise: Any = None
+    process_noise: Any = None
 
     def __post_init__(self) -> None:
+        from quadmj.estimation import ProcessNoise, check_output_feedback
+        from quadmj.sensors import SensorNoise
+
+        sensors, _ = check_output_feedback(self.sensors, self.estimator)
+        object.__setattr__(self, "sensors", sensors)
+        object.__setattr__(self, "sensor_noise", SensorNoise.parse(self.sensor_noise))
+        object.__setattr__(self, "process_noise", ProcessNoise.parse(self.process_noise))
         object.__setattr__(self, "perturb", parse_perturbation(self.perturb))
         std = np.broadcast_to(np.asarray(self.noise_std, dtype=float), (NX,))
         if not np.all(np.isfinite(std)) or np.any(std < 0):
@@ -202,6 +217,8 @@ class Scenario:
             parts.append(self.mismatch.describe())
         if np.any(np.asarray(self.noise_std) > 0):
             parts.append(f"noise {self.noise_std}")
+        if self.sensors is not None:
+            parts.append(f"sensors {self.sensors} ({self.estimator})")
         return "; ".join(parts)
 
 
@@ -224,6 +241,18 @@ class ClosedLoop:
     message: str
     controller_stats: dict
     wall_time_s: float
+    # Output feedback (``quadmj.estimation.OutputFeedback.arrays``; None without sensors):
+    # y [N+1, m] measurements, x_est [N+1, 8] estimates (what the controller read),
+    # est_std [N+1, 8], P [N+1, 8, 8], nis [N+1].
+    y: np.ndarray | None = None
+    x_est: np.ndarray | None = None
+    est_std: np.ndarray | None = None
+    P: np.ndarray | None = None
+    nis: np.ndarray | None = None
+    sensor_set: str | None = None
+    sensor_channels: tuple = ()
+    estimator: str | None = None
+    estimator_stats: dict = dataclasses.field(default_factory=dict)
 
     @property
     def error(self) -> np.ndarray:
@@ -243,11 +272,16 @@ def run_closed_loop(
     seed: int = 0,
     max_error: float = 100.0,
     progress=None,
+    sensors=None,
+    estimator=None,
 ) -> ClosedLoop:
     """Run ``controller`` on ``plant`` from x0 for ``steps`` control periods (default:
     the whole optimal trajectory, len(u_opt)). The run stops as "diverged" when the state
     is not finite or any |x - x*| exceeds ``max_error`` (m, rad, m/s, rad/s). ``progress(k,
-    steps)`` is called every 100 steps (for a progress bar)."""
+    steps)`` is called every 100 steps (for a progress bar). ``sensors``
+    (``quadmj.sensors.Sensors``) and ``estimator`` (e.g. ``quadmj.estimation.
+    ExtendedKalmanFilter``, started at x_opt[0]): the controller reads the estimate from
+    the plant's measurements instead of the true state (``noise_std`` is then unused)."""
     x_opt = np.asarray(x_opt, dtype=float)
     u_opt = np.asarray(u_opt, dtype=float)
     steps = len(u_opt) if steps is None else int(steps)
@@ -261,12 +295,20 @@ def run_closed_loop(
     U = np.full((steps, 2), np.nan)
     plant.reset(x0)
     controller.reset()
+    fb = None
+    if sensors is not None:  # output feedback: measure, estimate, control the estimate
+        from quadmj.estimation import OutputFeedback
+
+        fb = OutputFeedback(sensors, estimator, steps)
+        fb.start(x_opt[0], seed)
     status, message, done = "ok", f"{steps} steps", steps
     t_wall = time.perf_counter()
     for k in range(steps):
         x = plant.state()
         X[k] = x
         Xm[k] = x + std * rng.standard_normal(NX) if noisy else x
+        if fb is not None:
+            Xm[k] = fb.observe(k, plant, U[k - 1] if k else None)
         if not np.all(np.isfinite(x)):
             status, message, done = "diverged", f"the plant state is not finite at step {k}", k
             break
@@ -286,7 +328,7 @@ def run_closed_loop(
             progress(k, steps)
     else:
         X[steps] = plant.state()
-        Xm[steps] = X[steps]
+        Xm[steps] = X[steps] if fb is None else fb.observe(steps, plant, U[steps - 1])
         if not np.all(np.isfinite(X[steps])):
             status, message = "diverged", "the plant state is not finite at the end"
     wall = time.perf_counter() - t_wall
@@ -309,6 +351,7 @@ def run_closed_loop(
         message=message,
         controller_stats=dict(getattr(controller, "stats", {})),
         wall_time_s=wall,
+        **(fb.arrays(n) if fb is not None else {}),
     )
 
 

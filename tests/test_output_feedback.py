@@ -1,0 +1,149 @@
+"""Output feedback in the closed loop: plants' sensors, run_closed_loop's hook, CLI, files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from quadmj import estimation as E
+from quadmj import sensors as S
+from quadmj.cli import main
+from quadmj.errors import InputError
+from quadmj.params import Params
+from quadmj.sim import ModelPlant, MujocoPlant, Scenario, run_closed_loop
+
+DT = 0.01
+
+
+def test_model_plant_readings_equal_the_twin_sensors_on_a_common_state():
+    """ModelPlant computes h analytically; MujocoPlant reads sensordata (mj_forward after
+    the step): the same state and input give the same channels."""
+    x = np.array([0.2, -0.1, 0.25, 0.1, 0.3, -0.2, 1.0, -0.5])
+    u = np.array([0.8, 0.01])
+    mj, mo = MujocoPlant(dt=DT), ModelPlant(dt=DT)
+    for plant in (mj, mo):
+        plant.reset(x)
+    np.testing.assert_allclose(mj.sensor_readings(), mo.sensor_readings(), atol=1e-8)
+    mj.step(u)
+    mo.reset(mj.state())
+    mo.u_last = u  # the model plant's readings use the last applied input
+    np.testing.assert_allclose(mj.sensor_readings(), mo.sensor_readings(), rtol=1e-7, atol=1e-7)
+
+
+class _Hover:
+    name = "hover-pd"
+
+    def reset(self):
+        self.stats = {}
+
+    def __call__(self, t, x):  # a crude PD hold about the origin, reading x as given
+        return np.array(
+            [
+                Params().hover_thrust - 0.3 * x[1] - 0.2 * x[5],
+                -0.02 * x[3] - 0.004 * x[7] + 0.002 * x[0] + 0.003 * x[4],
+            ]
+        )
+
+
+@pytest.mark.parametrize("name", ["pose+encoder", "pose+imu"])
+def test_closed_loop_hook_feeds_the_estimate_to_the_controller(name):
+    plant = ModelPlant(dt=DT)
+    sens = S.Sensors(name, seed=2)
+    ekf = E.ExtendedKalmanFilter(name, dt=DT)
+    x_opt = np.zeros((201, 8))
+    cl = run_closed_loop(
+        plant,
+        _Hover(),
+        x0=np.array([0.01, 0.0, 0.1, 0.05, 0, 0, 0, 0]),
+        x_opt=x_opt,
+        u_opt=np.tile([Params().hover_thrust, 0.0], (200, 1)),
+        sensors=sens,
+        estimator=ekf,
+    )
+    assert cl.status == "ok" and cl.x_est.shape == (201, 8) and cl.y.shape == (201, sens.set.m)
+    np.testing.assert_array_equal(cl.x_meas, cl.x_est)  # the controller read the estimate
+    assert cl.x_est[0, 2] == pytest.approx(0.1, abs=0.01) or name == "pose+imu"
+    assert np.max(np.abs(cl.x_est[100:] - cl.x[100:])[:, :4]) < 5e-3
+    m = E.estimation_metrics(cl)
+    assert m["rms"]["xp"] < 2e-3 and m["nees"]["dof"] == 8 and len(m["nees"]["bounds"]) == 2
+    # The measurements are what the sensors gave: pose channels = true pose + mm noise.
+    np.testing.assert_allclose(cl.y[:, :2], cl.x[:, :2], atol=6e-3)
+
+
+def test_scenario_validates_output_feedback():
+    assert Scenario(sensors="pose+imu").sensors == "pose+imu"
+    assert Scenario().sensors is None and "sensors" not in Scenario().describe()
+    with pytest.raises(InputError, match="sensor set must be one of"):
+        Scenario(sensors="gps")
+    with pytest.raises(InputError, match="needs an estimator"):
+        Scenario(sensors="pose+encoder", estimator="none")
+    with pytest.raises(InputError, match="estimator must be one of"):
+        Scenario(sensors="full", estimator="ukf")
+    with pytest.raises(InputError, match="unknown sensor noise"):
+        Scenario(sensors="full", sensor_noise="lidar=1")
+    with pytest.raises(InputError, match="process noise"):
+        Scenario(sensors="full", process_noise="accel_x=-2")
+
+
+def test_cli_choices_are_the_library_names():
+    import argparse
+
+    from quadmj.cli import _build_parser
+
+    sub = next(a for a in _build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    track = sub.choices["track"]
+    opts = {a.dest: a for a in track._actions}
+    assert tuple(opts["sensors"].choices) == S.SENSOR_SETS
+    assert tuple(opts["estimator"].choices) == E.ESTIMATORS
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--sensors", "lidar"], "invalid choice"),
+        (["--sensors", "pose+imu", "--estimator", "none"], "needs an estimator"),
+        (["--sensors", "full", "--sensor-noise", "gyro=-1"], ">= 0"),
+        (["--sensors", "full", "--sensor-noise", "gyro"], "NAME=VALUE"),
+        (["--sensors", "pose+encoder", "--process-noise", "wind=1"], "unknown process noise"),
+    ],
+)
+def test_cli_bad_output_feedback_exits_2(tmp_path, capsys, args, message):
+    code = main(["track", "--task", "2", "--no-video", "--out", str(tmp_path / "o"), *args])
+    assert code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # validated before any output
+
+
+def test_cli_track_with_sensors_writes_estimates(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = main(
+        [
+            "track",
+            "--task",
+            "2",
+            "--sensors",
+            "pose+encoder",
+            "--no-video",
+            "--no-ics",
+            "--sim-duration",
+            "6",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
+    )
+    assert code == 0
+    with np.load(out / "closed_loop.npz") as z:
+        assert z["x_est"].shape == z["x"].shape
+        assert z["y"].shape == (len(z["t"]), 4)
+        assert list(z["sensor_channels"]) == ["xp", "yp", "theta", "alpha"]
+        assert str(z["sensor_set"]) == "pose+encoder"
+        assert np.all(np.isfinite(z["x_est"]))
+    summary = json.loads((out / "summary.json").read_text())
+    est = summary["estimation"]
+    assert summary["sensors"] == "pose+encoder" and est["estimator"] == "ekf"
+    assert set(est["rms"]) == set(S.CHANNELS["full"])
+    assert est["nees"]["verdict"] in ("consistent", "conservative", "optimistic")
+    assert (out / "estimation.png").stat().st_size > 10_000
