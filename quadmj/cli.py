@@ -470,9 +470,9 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--estimator",
-        choices=("ekf", "none"),
+        choices=("ekf", "iekf", "none"),
         default="ekf",
-        help="state estimator for --sensors (default ekf; none only with full)",
+        help="state estimator for --sensors (default ekf; iekf: iterated EKF; none only with full)",
     )
     p.add_argument(
         "--sensor-noise",

@@ -49,13 +49,7 @@ from quadmj import model as qm
 from quadmj.errors import InputError
 from quadmj.io import parse_pairs
 from quadmj.params import Params
-from quadmj.sensors import (
-    H_into,
-    SensorSet,
-    check_sensor_set,
-    h_into,
-    measurement_jacobian,
-)
+from quadmj.sensors import SensorSet, check_sensor_set, measurement_jacobian
 
 __all__ = [
     "ESTIMATORS",
@@ -73,8 +67,11 @@ __all__ = [
     "observability",
 ]
 
-#: Estimator names ("none": the controller reads the measurement itself, ``full`` only).
-ESTIMATORS = ("ekf", "none")
+#: Estimator names: "ekf"; "iekf", the iterated EKF (``IEKF_ITERATIONS`` Gauss-Newton
+#: iterations of the update: better after a large initial error); "none": the controller
+#: reads the measurement itself (``full`` only).
+ESTIMATORS = ("ekf", "iekf", "none")
+IEKF_ITERATIONS = 3
 
 _jit = numba.njit(cache=True, nogil=True)
 
@@ -110,7 +107,11 @@ class ProcessNoise:
     """Standard deviations of the process noise (see the module docstring).
 
     force_sum, force_diff [N]: input noise on Fs and Fd; accel_x, accel_y [m/s^2],
-    accel_alpha, accel_theta [rad/s^2]: white accelerations per coordinate.
+    accel_alpha, accel_theta [rad/s^2]: white accelerations per coordinate; disturbance
+    [m/s^2/sqrt(s)]: random walk of the estimated disturbance acceleration (d, a constant
+    force the model lacks: a mass mismatch, steady wind); disturbance0 [m/s^2]: its initial
+    std; accel_bias_walk [m/s^2/sqrt(s)], gyro_bias_walk [rad/s/sqrt(s)]: random walks of
+    the estimated IMU biases (their initial std is the sensor noise's bias std).
     """
 
     force_sum: float = 0.02
@@ -119,6 +120,10 @@ class ProcessNoise:
     accel_y: float = 0.3
     accel_alpha: float = 3.0
     accel_theta: float = 3.0
+    disturbance: float = 0.05
+    disturbance0: float = 1.0
+    accel_bias_walk: float = 1e-3
+    gyro_bias_walk: float = 1e-4
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
@@ -285,24 +290,93 @@ def kalman_update_into(x, P, r, H, R, update_P=True):
 
 
 @_jit
-def quad_ekf_step(x, P, u, y, p, dt, G, Su, Sa, R, predict, iterations=1):
-    """One EKF step of the quadrotor in place on x [8], P [8, 8] (module docstring);
-    G [m, 15] the sensor set, Su [2, 2], Sa [4, 4] process noise, R [m, m]. Returns NIS.
+def quad_measure_into(z, u, p, G, nd, nb, f, Ac, Bc, raw, Hraw, yhat, H):
+    """yhat [m] = h(z, u) and H [m, n] = dh/dz of the augmented state z = [x (8), d (nd),
+    b (nb)]: the raw channels of ``quadmj.sensors`` with the IMU biases b added to (acc_x,
+    acc_z, gyro). The disturbance d is a model error of the velocity dynamics, not a
+    measured force: it does not enter h (were it in the accelerometer, the large innovations
+    of the first samples would leak into it and bias alpha for seconds).
+    Scratch: f [8], Ac [8, 8], Bc [8, 2], raw [15], Hraw [15, n]."""
+    n = z.shape[0]
+    qm.f_into(z, u, p, f)
+    qm.continuous_jacobians_into(z, u, p, Ac, Bc)
+    g = p[3]
+    st, ct = np.sin(z[3]), np.cos(z[3])
+    sx, sz = f[4], f[5] + g
+    for i in range(15):
+        raw[i] = 0.0
+        for j in range(n):
+            Hraw[i, j] = 0.0
+    raw[0] = z[0]
+    raw[1] = z[1]
+    raw[2] = z[3]
+    raw[3] = z[2] - z[3]
+    raw[4] = ct * sx + st * sz
+    raw[5] = -st * sx + ct * sz
+    raw[6] = z[7]
+    for i in range(8):
+        raw[7 + i] = z[i]
+        Hraw[7 + i, i] = 1.0
+    Hraw[0, 0] = 1.0
+    Hraw[1, 1] = 1.0
+    Hraw[2, 3] = 1.0
+    Hraw[3, 2] = 1.0
+    Hraw[3, 3] = -1.0
+    for j in range(8):
+        Hraw[4, j] = ct * Ac[4, j] + st * Ac[5, j]
+        Hraw[5, j] = -st * Ac[4, j] + ct * Ac[5, j]
+    Hraw[4, 3] += raw[5]
+    Hraw[5, 3] -= raw[4]
+    Hraw[6, 7] = 1.0
+    if nb:
+        o = 8 + nd
+        for c in range(3):
+            raw[4 + c] += z[o + c]
+            Hraw[4 + c, o + c] = 1.0
+    for i in range(G.shape[0]):
+        acc = 0.0
+        for k in range(15):
+            acc += G[i, k] * raw[k]
+        yhat[i] = acc
+        for j in range(n):
+            acc = 0.0
+            for k in range(15):
+                acc += G[i, k] * Hraw[k, j]
+            H[i, j] = acc
+
+
+@_jit
+def quad_ekf_step(z, P, u, y, p, dt, G, Su, Sa, Sd, Sb, R, predict, iterations, nd, nb):
+    """One EKF step of the quadrotor in place on z [n], P [n, n] (module docstring), with
+    n = 8 + nd + nb: the state, nd = 2 disturbance accelerations on (vx, vy) [m/s^2] and
+    nb = 3 IMU biases (random walks: Sd [2], Sb [3] variances per second). G [m, 15] the
+    sensor set, Su [2, 2], Sa [4, 4] process noise, R [m, m]. Returns NIS.
     ``iterations`` > 1: the iterated EKF (Gauss-Newton on the update, relinearizing h at
-    each iterate x_i: x_i+1 = x- + K_i (y - h(x_i) - H_i (x- - x_i)))."""
-    n, m = 8, G.shape[0]
-    f = np.empty(n)
+    each iterate z_i: z_i+1 = z- + K_i (y - h(z_i) - H_i (z- - z_i)))."""
+    n, m = z.shape[0], G.shape[0]
+    f = np.empty(8)
+    Ac, Bc = np.empty((8, 8)), np.empty((8, 2))
     if predict:
-        A = np.empty((n, n))
-        B = np.empty((n, 2))
-        qm.jacobians_into(x, u, p, dt, A, B)
-        xn = np.empty(n)
-        qm.step_into(x, u, p, dt, xn)
-        for i in range(n):
-            x[i] = xn[i]
+        A = np.zeros((n, n))
+        B = np.empty((8, 2))
+        qm.jacobians_into(z, u, p, dt, Ac, B)
+        xn = np.empty(8)
+        qm.step_into(z, u, p, dt, xn)
+        for i in range(8):
+            for j in range(8):
+                A[i, j] = Ac[i, j]
+        for i in range(8, n):
+            A[i, i] = 1.0
+        if nd:  # vx+ = vx + dt (f4 + d_x), vy+ likewise
+            xn[4] += dt * z[8]
+            xn[5] += dt * z[9]
+            A[4, 8] = dt
+            A[5, 9] = dt
+        for i in range(8):
+            z[i] = xn[i]
         Qk = np.zeros((n, n))
-        for i in range(n):
-            for j in range(n):
+        for i in range(8):
+            for j in range(8):
                 acc = 0.0
                 for a in range(2):
                     for b in range(2):
@@ -317,31 +391,33 @@ def quad_ekf_step(x, P, u, y, p, dt, G, Su, Sa, R, predict, iterations=1):
                 Qk[a, 4 + b] += h2 * dt * s
                 Qk[4 + a, b] += dt * h2 * s
                 Qk[4 + a, 4 + b] += dt * dt * s
+        for i in range(nd):
+            Qk[8 + i, 8 + i] = Sd[i] * dt
+        for i in range(nb):
+            Qk[8 + nd + i, 8 + nd + i] = Sb[i] * dt
         predict_cov_into(P, A, Qk, np.empty((n, n)))
     raw = np.empty(15)
+    Hraw = np.empty((15, n))
     yhat = np.empty(m)
     H = np.empty((m, n))
     r = np.empty(m)
-    scratch_A, scratch_B, scratch_H = np.empty((n, n)), np.empty((n, 2)), np.empty((15, n))
-    prior = x.copy()
-    xi = x.copy()
+    prior = z.copy()
+    zi = z.copy()
     nis = 0.0
     for it in range(iterations):
-        h_into(xi, u, p, G, f, raw, yhat)
-        H_into(xi, u, p, G, f, scratch_A, scratch_B, scratch_H, H)
+        quad_measure_into(zi, u, p, G, nd, nb, f, Ac, Bc, raw, Hraw, yhat, H)
         for i in range(m):
             acc = y[i] - yhat[i]
             for j in range(n):
-                acc -= H[i, j] * (prior[j] - xi[j])
+                acc -= H[i, j] * (prior[j] - zi[j])
             r[i] = acc
         for i in range(n):
-            x[i] = prior[i]
-        last = it == iterations - 1
-        v = kalman_update_into(x, P, r, H, R, last)
+            z[i] = prior[i]
+        v = kalman_update_into(z, P, r, H, R, it == iterations - 1)
         if it == 0:
             nis = v
         for i in range(n):
-            xi[i] = x[i]
+            zi[i] = z[i]
     return nis
 
 
@@ -439,7 +515,20 @@ class ExtendedKalmanFilter(_KalmanBase):
     sensors: a SensorSet (or a set name, default noise); dt: control period [s]; params:
     the design model's parameters; process_noise: ``ProcessNoise``; R: the filter's
     measurement covariance [m, m] (default the sensor set's true white-noise R); P0: the
-    initial covariance used by ``reset(x0_guess)`` (default ``P0_STD``).
+    initial covariance of x used by ``reset(x0_guess)`` (default ``P0_STD``); iterations:
+    1 = EKF, more = iterated EKF updates.
+
+    Augmented states (offset-free estimation): ``disturbance`` adds d [2], a disturbance
+    acceleration on (vx, vy) that the model lacks (a random walk; it makes the estimate
+    unbiased at steady state under a constant model error, e.g. a heavier load, so that the
+    controller's integral action removes the true offset, not an estimated one);
+    ``imu_bias`` (off by default) adds b [3], the accelerometer (body x, z) and gyro
+    biases: with pose+imu, alpha - theta and acc_x's bias are then told apart only through
+    the drone's acceleration response, so the load angle becomes weakly observable and
+    converges over seconds instead of ~0.1 s; without it the bias shifts alpha by
+    b_x M / (m g) (1.4 mrad for 0.02 m/s^2), which the integral action absorbs.
+    ``.x``, ``.P`` are the state's estimate and covariance [8, 8];
+    ``.z``, ``.Pz`` the augmented ones; ``.d``, ``.b`` the extra estimates.
     """
 
     name = "ekf"
@@ -455,6 +544,8 @@ class ExtendedKalmanFilter(_KalmanBase):
         R=None,
         P0=None,
         iterations: int = 1,
+        disturbance: bool = True,
+        imu_bias: bool = False,
     ) -> None:
         if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)):
             raise InputError(f"iterations must be an integer >= 1, got {iterations!r}")
@@ -467,12 +558,24 @@ class ExtendedKalmanFilter(_KalmanBase):
             raise InputError(f"sensors must be a SensorSet or a set name, got {sensors!r}")
         self.dt = qm.check_dt(dt)
         self.params = params or Params()
-        self.process_noise = ProcessNoise.parse(process_noise)
+        self.process_noise = pn = ProcessNoise.parse(process_noise)
         self.m = self.sensors.m
+        self.nd = 2 if disturbance else 0
+        if imu_bias and not self.sensors.uses_imu:
+            raise InputError(f"imu_bias needs a sensor set with an IMU, not {self.sensors.name!r}")
+        self.nb = 3 if imu_bias else 0
+        self.nz = qm.NX + self.nd + self.nb
         self._p = self.params.as_array()
         self._G = np.ascontiguousarray(self.sensors.G)
-        self._Su = self.process_noise.input_cov()
-        self._Sa = self.process_noise.accel_cov()
+        self._Su = pn.input_cov()
+        self._Sa = pn.accel_cov()
+        self._Sd = np.full(2, pn.disturbance**2)
+        self._Sb = np.array([pn.accel_bias_walk**2] * 2 + [pn.gyro_bias_walk**2])
+        noise = self.sensors.noise
+        self._z0_var = np.array(
+            [pn.disturbance0**2] * self.nd
+            + ([noise.accel_bias**2] * 2 + [noise.gyro_bias**2])[: self.nb]
+        )
         self.R = np.ascontiguousarray(
             self.sensors.R if R is None else _check_cov(R, self.m, "R"), dtype=float
         )
@@ -483,10 +586,30 @@ class ExtendedKalmanFilter(_KalmanBase):
             )
         self.reset(np.zeros(self.n))
 
+    def reset(self, x0_guess, P0=None) -> None:
+        """Start at x0_guess [8] with covariance P0 [8, 8] (or std [8]; default the
+        constructor's); disturbance and biases start at 0 with their prior stds."""
+        super().reset(x0_guess, P0)
+        self.z = np.zeros(self.nz)
+        self.z[: self.n] = self.x
+        self.Pz = np.zeros((self.nz, self.nz))
+        self.Pz[: self.n, : self.n] = self.P
+        self.Pz[self.n :, self.n :] = np.diag(np.maximum(self._z0_var, 1e-12))
+
+    @property
+    def d(self) -> np.ndarray:
+        """Estimated disturbance acceleration on (vx, vy) [2] (m/s^2), or empty."""
+        return self.z[8 : 8 + self.nd].copy()
+
+    @property
+    def b(self) -> np.ndarray:
+        """Estimated IMU biases (acc_x, acc_z [m/s^2], gyro [rad/s]), or empty."""
+        return self.z[8 + self.nd :].copy()
+
     def _step(self, y, u, predict: bool) -> float:
-        return quad_ekf_step(
-            self.x,
-            self.P,
+        nis = quad_ekf_step(
+            self.z,
+            self.Pz,
             u,
             y,
             self._p,
@@ -494,10 +617,17 @@ class ExtendedKalmanFilter(_KalmanBase):
             self._G,
             self._Su,
             self._Sa,
+            self._Sd,
+            self._Sb,
             self.R,
             predict,
             self.iterations,
+            self.nd,
+            self.nb,
         )
+        self.x = self.z[: self.n].copy()
+        self.P = self.Pz[: self.n, : self.n].copy()
+        return nis
 
 
 class LinearKalmanFilter(_KalmanBase):
@@ -693,9 +823,13 @@ def make_output_feedback(scenario, *, dt: float, params: Params | None = None) -
         return {}
     sset = SensorSet(scenario.sensors, noise=scenario.sensor_noise)
     estimator = None
-    if scenario.estimator == "ekf":
+    if scenario.estimator in ("ekf", "iekf"):
         estimator = ExtendedKalmanFilter(
-            sset, dt=dt, params=params, process_noise=scenario.process_noise
+            sset,
+            dt=dt,
+            params=params,
+            process_noise=scenario.process_noise,
+            iterations=IEKF_ITERATIONS if scenario.estimator == "iekf" else 1,
         )
     return {"sensors": Sensors(sset, seed=scenario.seed), "estimator": estimator}
 

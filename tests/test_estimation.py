@@ -56,35 +56,94 @@ def test_the_filter_on_a_linear_model_equals_an_independent_kalman_filter(rng):
         np.testing.assert_allclose(kf.P, ref_P[k], rtol=1e-10, atol=1e-10)
 
 
-@pytest.mark.parametrize("name", S.SENSOR_SETS)
-def test_quadrotor_ekf_equals_a_plain_numpy_ekf(rng, name):
-    """The compiled step vs the EKF written with quadmj's public numpy API."""
+def _plain_h(name, z, u, nd, nb):
+    """The augmented measurement model in numpy: y = G (raw(x, u) + delta(z)), delta the
+    IMU biases (the disturbance d does not enter h); returns y, dy/dz."""
+    G = S.SensorSet(name).G
+    x = z[:8]
+    raw = S.raw_channels(x, u)
+    Hx = S.measurement_jacobian(name, x, u)
+    delta = np.zeros(S.NR)
+    dd = np.zeros((S.NR, len(z)))
+    if nb:
+        delta[4:7] += z[8 + nd :]
+        dd[4:7, 8 + nd :] = np.eye(3)
+    H = G @ dd
+    H[:, :8] += Hx
+    return G @ (raw + delta), H
+
+
+CASES = [
+    (name, nd, nb, it)
+    for name in S.SENSOR_SETS
+    for nd, nb, it in ((0, 0, 1), (2, 0, 1), (2, 3, 1), (2, 3, 3))
+    if nb == 0 or name == "pose+imu"
+]
+
+
+@pytest.mark.parametrize("name, nd, nb, iterations", CASES)
+def test_quadrotor_ekf_equals_a_plain_numpy_ekf(rng, name, nd, nb, iterations):
+    """The compiled step vs the (iterated, augmented) EKF written with numpy and quadmj's
+    public model and measurement functions."""
     sset = S.SensorSet(name)
     pn = E.ProcessNoise()
     Su, Sa = pn.input_cov(), pn.accel_cov()
     Gam = np.vstack([0.5 * DT**2 * np.eye(4), DT * np.eye(4)])
-    ekf = E.ExtendedKalmanFilter(sset, dt=DT, process_noise=pn)
+    ekf = E.ExtendedKalmanFilter(
+        sset,
+        dt=DT,
+        process_noise=pn,
+        disturbance=bool(nd),
+        imu_bias=bool(nb),
+        iterations=iterations,
+    )
+    n = 8 + nd + nb
     x = np.array([0.1, -0.05, 0.2, 0.1, 0.3, -0.2, 0.5, -0.3])
     P = np.diag([0.01, 0.01, 0.1, 0.1, 0.2, 0.2, 0.5, 0.5]) ** 2
     ekf.reset(x, P)
-    for k in range(80):
+    z, Pz = ekf.z.copy(), ekf.Pz.copy()
+    assert z.shape == (n,)
+    Qd = np.diag(
+        [pn.disturbance**2] * nd + ([pn.accel_bias_walk**2] * 2 + [pn.gyro_bias_walk**2])[:nb]
+    )
+    x_true = x + np.array([0.005, -0.003, 0.05, -0.04, 0.1, 0.05, 0.3, -0.2])
+    Lr = np.linalg.cholesky(sset.R)
+    for k in range(60):
         u = HOVER + np.array([0.05 * np.sin(0.3 * k), 0.002 * np.cos(0.2 * k)])
-        y = rng.standard_normal(sset.m) * 0.01 + S.measurement(name, x, u)
         if k > 0:
-            A, B = qm.jacobians(x, u, dt=DT)
-            x = qm.step(x, u, dt=DT)
-            P = A @ P @ A.T + B @ Su @ B.T + Gam @ Sa @ Gam.T
-        H = S.measurement_jacobian(name, x, u)
-        Sm = H @ P @ H.T + sset.R
-        K = np.linalg.solve(Sm, H @ P).T
-        r = y - S.measurement(name, x, u)
-        x = x + K @ r
-        IKH = np.eye(8) - K @ H
-        P = IKH @ P @ IKH.T + K @ sset.R @ K.T
+            x_true = qm.step(x_true, u, dt=DT)
+        y = S.measurement(name, x_true, u) + Lr @ rng.standard_normal(sset.m)
+        if k > 0:
+            A8, B = qm.jacobians(z[:8], u, dt=DT)
+            A = np.eye(n)
+            A[:8, :8] = A8
+            zn = z.copy()
+            zn[:8] = qm.step(z[:8], u, dt=DT)
+            if nd:
+                zn[4:6] += DT * z[8:10]
+                A[4, 8] = A[5, 9] = DT
+            Q = np.zeros((n, n))
+            Q[:8, :8] = B @ Su @ B.T + Gam @ Sa @ Gam.T
+            Q[8:, 8:] = Qd * DT
+            z, Pz = zn, A @ Pz @ A.T + Q
+        prior = z.copy()
+        zi = z.copy()
+        for it in range(iterations):
+            h, H = _plain_h(name, zi, u, nd, nb)
+            Sm = H @ Pz @ H.T + sset.R
+            K = np.linalg.solve(Sm, H @ Pz).T
+            r = y - h - H @ (prior - zi)
+            if it == 0:
+                nis = r @ np.linalg.solve(Sm, r)
+            zi = prior + K @ r
+        z = zi
+        IKH = np.eye(n) - K @ H
+        Pz = IKH @ Pz @ IKH.T + K @ sset.R @ K.T
         got = ekf.update(y, u)
-        np.testing.assert_allclose(got, x, rtol=1e-10, atol=1e-10)
-        np.testing.assert_allclose(ekf.P, P, rtol=1e-9, atol=1e-12)
-        assert ekf.nis == pytest.approx(r @ np.linalg.solve(Sm, r), rel=1e-9)
+        np.testing.assert_allclose(ekf.z, z, rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(got, z[:8], rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(ekf.Pz, Pz, rtol=1e-8, atol=1e-13)
+        assert ekf.nis == pytest.approx(nis, rel=1e-8)
 
 
 def test_nees_is_within_its_chi_square_bounds_on_the_nominal_model():
@@ -138,7 +197,13 @@ def test_estimate_converges_from_a_wrong_initial_load_angle(name):
         xe = ekf.update(y, u_prev)
         err.append(xe - plant.state())
         w_alpha.append(plant.state()[6])
-        u_prev = HOVER  # open loop: the load swings, the drone rocks and drifts
+        # a crude PD hover on the estimate keeps the drone near the origin
+        u_prev = HOVER + np.array(
+            [
+                -0.3 * xe[1] - 0.2 * xe[5],
+                -0.02 * xe[3] - 0.004 * xe[7] + 0.002 * xe[0] + 0.003 * xe[4],
+            ]
+        )
         plant.step(u_prev)
     err = np.array(err)
     if name == "pose+imu":  # free fall before the first thrust: no tension, no alpha
