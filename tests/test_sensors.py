@@ -24,8 +24,12 @@ def _forward(model, x, u):
 
 
 def test_mujoco_sensors_match_the_analytic_measurement_model(rng):
+    from quadmj.params import Params
+    from quadmj.rotors import clip_rotors
+
     model = load_model()
     X, U = random_states(rng, 40)
+    U = np.array([clip_rotors(u, Params().rotor_max) for u in U])  # MuJoCo clamps ctrl
     for x, u in zip(X, U):
         tw, data = _forward(model, x, u)
         raw = S.SensorMap(model, tw).read(data)
