@@ -111,7 +111,14 @@ class ProcessNoise:
     [m/s^2/sqrt(s)]: random walk of the estimated disturbance acceleration (d, a constant
     force the model lacks: a mass mismatch, steady wind); disturbance0 [m/s^2]: its initial
     std; accel_bias_walk [m/s^2/sqrt(s)], gyro_bias_walk [rad/s/sqrt(s)]: random walks of
-    the estimated IMU biases (their initial std is the sensor noise's bias std).
+    the estimated IMU biases (their initial std is the sensor noise's bias std);
+    accel_model [m/s^2]: the std of the accelerometer model's own error, added to the
+    sensor's white noise in the filter's R: h predicts the specific force from the design
+    model's masses and the commanded thrust, so a lighter load (less tension), a rotor lag
+    or drag makes it wrong by far more than the sensor's 0.012 m/s^2 (a load x0.5 at hover:
+    ~7 m/s^2 on acc_z). Trusted at its white noise, the accelerometer then drives the
+    estimate (and the loop) unstable; at 1 m/s^2 it still fixes alpha - theta to ~0.07 rad
+    per sample (acc_x ~ 14 m/s^2 per rad) and the dynamics do the rest.
     """
 
     force_sum: float = 0.02
@@ -124,6 +131,7 @@ class ProcessNoise:
     disturbance0: float = 1.0
     accel_bias_walk: float = 1e-3
     gyro_bias_walk: float = 1e-4
+    accel_model: float = 1.0
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
@@ -514,7 +522,8 @@ class ExtendedKalmanFilter(_KalmanBase):
 
     sensors: a SensorSet (or a set name, default noise); dt: control period [s]; params:
     the design model's parameters; process_noise: ``ProcessNoise``; R: the filter's
-    measurement covariance [m, m] (default the sensor set's true white-noise R); P0: the
+    measurement covariance [m, m] (default the sensor set's white-noise R plus the
+    accelerometer model error ``ProcessNoise.accel_model``); P0: the
     initial covariance of x used by ``reset(x0_guess)`` (default ``P0_STD``); iterations:
     1 = EKF, more = iterated EKF updates.
 
@@ -576,9 +585,12 @@ class ExtendedKalmanFilter(_KalmanBase):
             [pn.disturbance0**2] * self.nd
             + ([noise.accel_bias**2] * 2 + [noise.gyro_bias**2])[: self.nb]
         )
-        self.R = np.ascontiguousarray(
-            self.sensors.R if R is None else _check_cov(R, self.m, "R"), dtype=float
-        )
+        if R is None:  # the sensors' white noise plus the accelerometer model's error
+            G = self.sensors.G
+            model_var = np.zeros(G.shape[1])
+            model_var[4:6] = pn.accel_model**2
+            R = self.sensors.R + (G * model_var) @ G.T
+        self.R = np.ascontiguousarray(_check_cov(R, self.m, "R"), dtype=float)
         if np.min(np.linalg.eigvalsh(self.R)) <= 0:
             raise InputError(
                 "the measurement covariance R must be positive definite (a sensor set with "

@@ -103,6 +103,12 @@ def test_quadrotor_ekf_equals_a_plain_numpy_ekf(rng, name, nd, nb, iterations):
     ekf.reset(x, P)
     z, Pz = ekf.z.copy(), ekf.Pz.copy()
     assert z.shape == (n,)
+    # The filter's R: the sensors' white noise plus the accelerometer model error.
+    Rf = sset.R.copy()
+    for i, ch in enumerate(sset.channels):
+        if ch in ("acc_x", "acc_z"):
+            Rf[i, i] += pn.accel_model**2
+    np.testing.assert_allclose(ekf.R, Rf, rtol=1e-14)
     Qd = np.diag(
         [pn.disturbance**2] * nd + ([pn.accel_bias_walk**2] * 2 + [pn.gyro_bias_walk**2])[:nb]
     )
@@ -130,7 +136,7 @@ def test_quadrotor_ekf_equals_a_plain_numpy_ekf(rng, name, nd, nb, iterations):
         zi = z.copy()
         for it in range(iterations):
             h, H = _plain_h(name, zi, u, nd, nb)
-            Sm = H @ Pz @ H.T + sset.R
+            Sm = H @ Pz @ H.T + Rf
             K = np.linalg.solve(Sm, H @ Pz).T
             r = y - h - H @ (prior - zi)
             if it == 0:
@@ -138,7 +144,7 @@ def test_quadrotor_ekf_equals_a_plain_numpy_ekf(rng, name, nd, nb, iterations):
             zi = prior + K @ r
         z = zi
         IKH = np.eye(n) - K @ H
-        Pz = IKH @ Pz @ IKH.T + K @ sset.R @ K.T
+        Pz = IKH @ Pz @ IKH.T + K @ Rf @ K.T
         got = ekf.update(y, u)
         np.testing.assert_allclose(ekf.z, z, rtol=1e-9, atol=1e-10)
         np.testing.assert_allclose(got, z[:8], rtol=1e-9, atol=1e-10)
@@ -183,12 +189,14 @@ def test_nees_is_within_its_chi_square_bounds_on_the_nominal_model():
 @pytest.mark.parametrize("name", ["pose+encoder", "pose+imu"])
 def test_estimate_converges_from_a_wrong_initial_load_angle(name):
     """MuJoCo twin, load swinging from alpha0 = 0.3 rad; the filter starts at alpha = 0
-    (and zero rates). pose+imu has no load sensor: it finds the swing from the IMU."""
+    (and zero rates). pose+imu has no load sensor: it finds the swing from the IMU, here
+    trusted at its white noise (accel_model = 0: the nominal twin matches the model; the
+    default 1 m/s^2 trades this speed for robustness to a mass mismatch)."""
     plant = MujocoPlant(dt=DT)
     x0 = np.array([0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
     plant.reset(x0)
     sens = S.Sensors(name, seed=1)
-    ekf = E.ExtendedKalmanFilter(name, dt=DT)
+    ekf = E.ExtendedKalmanFilter(name, dt=DT, process_noise=E.ProcessNoise(accel_model=0.0))
     ekf.reset(np.zeros(8), np.diag([0.01, 0.01, 0.5, 0.1, 0.2, 0.2, 1.0, 1.0]) ** 2)
     u_prev = np.zeros(2)  # what the twin applies before the first control
     err, w_alpha = [], []

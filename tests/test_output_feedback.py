@@ -51,7 +51,7 @@ class _Hover:
 def test_closed_loop_hook_feeds_the_estimate_to_the_controller(name):
     plant = ModelPlant(dt=DT)
     sens = S.Sensors(name, seed=2)
-    ekf = E.ExtendedKalmanFilter(name, dt=DT)
+    ekf = E.ExtendedKalmanFilter(name, dt=DT, process_noise=E.ProcessNoise(accel_model=0.0))
     x_opt = np.zeros((201, 8))
     cl = run_closed_loop(
         plant,
@@ -145,3 +145,42 @@ def test_cli_track_with_sensors_writes_estimates(tmp_path, capsys):
     assert set(est["rms"]) == set(S.CHANNELS["full"])
     assert est["nees"]["verdict"] in ("consistent", "conservative", "optimistic")
     assert (out / "estimation.png").stat().st_size > 10_000
+
+
+@pytest.fixture(scope="module")
+def lqr_prepared():
+    from quadmj.runs import TrackSettings, prepare
+    from quadmj.tasks import get_task
+
+    return prepare(get_task("2"), TrackSettings(controller="lqr", ics=()))
+
+
+@pytest.mark.parametrize(
+    "mismatch",
+    ["", "load_mass=1.6", "drone_mass=0.8", "actuator_lag=0.03", "air_density=1.204,wind=3"],
+)
+def test_pose_encoder_lqr_is_tracked_on_envelope_corners(lqr_prepared, mismatch):
+    """The goal of #13 on some corners of #8's envelope: task 2 from alpha0 = 0.3,
+    theta0 = 0.25, default sensor noise, EKF: tracked (5 mm over the last 5 s)."""
+    from quadmj.runs import simulate
+    from quadmj.variants import Mismatch
+
+    sc = Scenario(mismatch=Mismatch.parse(mismatch), sensors="pose+encoder")
+    res = simulate(lqr_prepared, sc)
+    assert res.verdict.verdict == "tracked", (res.verdict.reasons, res.closed_loop.message)
+    assert res.metrics["estimation"]["rms_after"]["alpha"] < 3e-3
+
+
+def test_pose_imu_needs_the_accelerometer_model_error(lqr_prepared):
+    """With a load half as heavy, the accelerometer's model (tension m g) is off by ~7
+    m/s^2: trusted at its white noise it drives the loop unstable; with the default
+    accel_model = 1 m/s^2 in the filter's R the run is tracked."""
+    from quadmj.runs import simulate
+    from quadmj.variants import Mismatch
+
+    mm = Mismatch(load_mass=0.5)
+    good = simulate(lqr_prepared, Scenario(mismatch=mm, sensors="pose+imu"))
+    assert good.verdict.verdict == "tracked", good.verdict.reasons
+    trusting = Scenario(mismatch=mm, sensors="pose+imu", process_noise="accel_model=0")
+    bad = simulate(lqr_prepared, trusting)
+    assert bad.verdict.verdict != "tracked"
