@@ -504,8 +504,8 @@ class _KalmanBase:
         """Fuse the measurement y [m] taken under the input u_prev [2] (applied since the
         previous update, which it predicts over); returns the estimate x_k|k (a copy)."""
         t0 = time.perf_counter()
-        y = np.asarray(y, dtype=float)
-        u = np.asarray(u_prev, dtype=float)
+        y = np.ascontiguousarray(y, dtype=float)
+        u = np.ascontiguousarray(u_prev, dtype=float)
         if y.shape != (self.m,):
             raise InputError(f"y must have shape ({self.m},), got {y.shape}")
         self.nis = self._step(y, u, not self._first)
@@ -607,6 +607,8 @@ class ExtendedKalmanFilter(_KalmanBase):
         self.Pz = np.zeros((self.nz, self.nz))
         self.Pz[: self.n, : self.n] = self.P
         self.Pz[self.n :, self.n :] = np.diag(np.maximum(self._z0_var, 1e-12))
+        self.x = self.z[: self.n]  # views: the kernel updates z and Pz in place
+        self.P = self.Pz[: self.n, : self.n]
 
     @property
     def d(self) -> np.ndarray:
@@ -637,8 +639,6 @@ class ExtendedKalmanFilter(_KalmanBase):
             self.nd,
             self.nb,
         )
-        self.x = self.z[: self.n].copy()
-        self.P = self.Pz[: self.n, : self.n].copy()
         return nis
 
 
@@ -799,7 +799,7 @@ class OutputFeedback:
             self.estimator.reset(x_guess)
 
     def observe(self, k: int, plant, u_prev) -> np.ndarray:
-        y = self.sensors.measure(plant.sensor_readings())
+        y = self.sensors.measure(plant.sensor_readings(state=self.sensors.needs_state))
         self.Y[k] = y
         if self.estimator is None:  # the full set: the controller reads y itself
             self.Xe[k] = y

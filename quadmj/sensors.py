@@ -385,6 +385,7 @@ class Sensors:
         self.set = sensor_set
         self.name = sensor_set.name
         self.G = sensor_set.G
+        self.needs_state = bool(np.any(self.G[:, _NPHYS:]))  # only the full set
         self.std = sensor_set.noise.raw_std()
         self.reset(seed)
 
@@ -394,10 +395,12 @@ class Sensors:
         self.bias = np.zeros(NR)
         self.bias[4:6] = nz.accel_bias * self.rng.standard_normal(2)
         self.bias[6] = nz.gyro_bias * self.rng.standard_normal()
+        self._Gb = self.G @ self.bias
+        self._Gstd = self.G * self.std
 
     def measure(self, raw: np.ndarray) -> np.ndarray:
         """y = G (raw + bias + noise) [m]."""
-        return self.G @ (raw + self.bias + self.std * self.rng.standard_normal(NR))
+        return self.G @ raw + self._Gb + self._Gstd @ self.rng.standard_normal(NR)
 
 
 # ----------------------------------------------------------------------------------------
@@ -453,6 +456,9 @@ class SensorMap:
         a = self.adr
         self._pos, self._pitch, self._enc = a["position"], a["pitch"], a["encoder"]
         self._acc, self._gyro = a["accelerometer"], a["gyro"]
+        # theta = s_t q_theta + r0_t; alpha = s_a q_alpha + s_at q_theta + r0_a (twin.T, r0)
+        self._lin = tuple(float(v) for v in (twin.T[3, 3], twin.r0[3], twin.T[2, 2]))
+        self._lin += (float(twin.T[2, 3]), float(twin.r0[2]))
 
     @staticmethod
     def _check_object(model, twin: TwinMap, role: str, name: str, sid: int) -> None:
@@ -479,21 +485,31 @@ class SensorMap:
                 f"with the body (site pos 0 0 0, no rotation)"
             )
 
-    def read(self, data: mujoco.MjData, out: np.ndarray | None = None) -> np.ndarray:
+    def read(
+        self, data: mujoco.MjData, out: np.ndarray | None = None, *, state: bool = True
+    ) -> np.ndarray:
         """The raw channels r [15] from ``data.sensordata`` and the state (call
-        ``mj_forward`` first so that the sensors see the current state)."""
+        ``mj_forward`` first so that the sensors see the current state); ``state=False``
+        leaves the state channels at 0 (for the sets that do not read them: faster)."""
         out = np.empty(NR) if out is None else out
-        sd = data.sensordata
-        tw = self.twin
+        sd = data.sensordata.tolist()  # one conversion, then Python floats
+        s_t, r0_t, s_a, s_at, r0_a = self._lin
         q_th, q_a = sd[self._pitch], sd[self._enc]
-        theta = tw.T[3, 3] * q_th + tw.r0[3]
-        alpha = tw.T[2, 2] * q_a + tw.T[2, 3] * q_th + tw.r0[2]
-        out[0] = sd[self._pos]
-        out[1] = sd[self._pos + 2]
-        out[2] = theta
-        out[3] = alpha - theta
-        out[4] = sd[self._acc]
-        out[5] = sd[self._acc + 2]
-        out[6] = -sd[self._gyro + 1]  # the body turns about -y by +theta
-        out[_NPHYS:] = tw.state(data)
+        theta = s_t * q_th + r0_t
+        alpha = s_a * q_a + s_at * q_th + r0_a
+        a, p = self._acc, self._pos
+        # the gyro: the body turns about -y by +theta
+        out[:_NPHYS] = (
+            sd[p],
+            sd[p + 2],
+            theta,
+            alpha - theta,
+            sd[a],
+            sd[a + 2],
+            -sd[self._gyro + 1],
+        )
+        if state:
+            out[_NPHYS:] = self.twin.state(data)
+        else:
+            out[_NPHYS:] = 0.0
         return out

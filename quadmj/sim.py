@@ -84,9 +84,10 @@ class ModelPlant:
     def state(self) -> np.ndarray:
         return self.x.copy()
 
-    def sensor_readings(self) -> np.ndarray:
+    def sensor_readings(self, *, state: bool = True) -> np.ndarray:
         """The clean raw sensor channels [15] (``quadmj.sensors``) computed analytically,
-        under the last applied input (zero before the first step, as in MuJoCo)."""
+        under the last applied input (zero before the first step, as in MuJoCo); the
+        state channels always (``state`` is for the MuJoCo plant's speed)."""
         from quadmj.sensors import raw_channels
 
         return raw_channels(self.x, self.u_last, params=self.params)
@@ -270,16 +271,17 @@ class MujocoPlant:
     def state(self) -> np.ndarray:
         return self.map.state(self.data)
 
-    def sensor_readings(self) -> np.ndarray:
+    def sensor_readings(self, *, state: bool = True) -> np.ndarray:
         """The clean raw sensor channels [15] from the MJCF's sensors (``quadmj.sensors``,
         resolved by name on first use), recomputed at the current state (``mj_forward``:
-        after ``mj_step`` the sensordata belongs to the start of the last substep)."""
+        after ``mj_step`` the sensordata belongs to the start of the last substep);
+        ``state=False`` leaves the state channels (the ``full`` set's) at 0."""
         if getattr(self, "sensor_map", None) is None:
             from quadmj.sensors import SensorMap
 
             self.sensor_map = SensorMap(self.model, self.map)
         mujoco.mj_forward(self.model, self.data)
-        return self.sensor_map.read(self.data)
+        return self.sensor_map.read(self.data, state=state)
 
 
 def parse_perturbation(spec: str | Mapping[str, float] | None) -> dict[str, float]:
