@@ -620,6 +620,13 @@ class ExtendedKalmanFilter(_KalmanBase):
         """Estimated IMU biases (acc_x, acc_z [m/s^2], gyro [rad/s]), or empty."""
         return self.z[8 + self.nd :].copy()
 
+    def step_unchecked(self, y: np.ndarray, u: np.ndarray) -> float:
+        """``update`` without validation or timing (y [m], u [2] contiguous float64, as
+        the closed loop gives them); updates ``.x``, ``.P`` in place, returns NIS."""
+        nis = self._step(y, u, not self._first)
+        self._first = False
+        return nis
+
     def _step(self, y, u, predict: bool) -> float:
         nis = quad_ekf_step(
             self.z,
@@ -792,6 +799,8 @@ class OutputFeedback:
         self.Xe = np.full((steps + 1, qm.NX), np.nan)
         self.P = np.full((steps + 1, qm.NX, qm.NX), np.nan)
         self.nis = np.full(steps + 1, np.nan)
+        self.times = np.full(steps + 1, np.nan)
+        self._u0 = np.zeros(qm.NU)
 
     def start(self, x_guess, seed: int) -> None:
         self.sensors.reset(seed)
@@ -804,12 +813,20 @@ class OutputFeedback:
         if self.estimator is None:  # the full set: the controller reads y itself
             self.Xe[k] = y
             return y
-        u = np.zeros(qm.NU) if u_prev is None else u_prev
-        x = self.estimator.update(y, u)
+        est = self.estimator
+        u = self._u0 if u_prev is None else u_prev
+        fast = getattr(est, "step_unchecked", None)
+        if fast is None:  # any filter with the public interface
+            x = est.update(y, u)
+        else:  # the loop's own data: no validation, the step timed here
+            t0 = time.perf_counter()
+            est.nis = fast(y, u)
+            self.times[k] = (time.perf_counter() - t0) * 1e6
+            x = est.x
         self.Xe[k] = x
-        self.P[k] = self.estimator.P
-        self.nis[k] = self.estimator.nis
-        return x
+        self.P[k] = est.P
+        self.nis[k] = est.nis
+        return self.Xe[k]
 
     def arrays(self, n: int) -> dict:
         std = np.sqrt(np.maximum(np.diagonal(self.P[:n], axis1=1, axis2=2), 0.0))
@@ -822,7 +839,12 @@ class OutputFeedback:
             "sensor_set": self.sensors.name,
             "sensor_channels": self.sensors.set.channels,
             "estimator": getattr(self.estimator, "name", "none"),
-            "estimator_stats": dict(getattr(self.estimator, "stats", {})),
+            "estimator_stats": {
+                "step_time_us": [
+                    *getattr(self.estimator, "stats", {}).get("step_time_us", []),
+                    *self.times[:n][np.isfinite(self.times[:n])].tolist(),
+                ]
+            },
         }
 
 
