@@ -454,6 +454,46 @@ def linear_kf_step(x, P, u, y, A, B, C, Q, R, predict):
     return kalman_update_into(x, P, r, C, R)
 
 
+@_jit
+def observe_step(
+    raw,
+    noise,
+    G,
+    z,
+    Pz,
+    u,
+    p,
+    dt,
+    Su,
+    Sa,
+    Sd,
+    Sb,
+    R,
+    predict,
+    iterations,
+    nd,
+    nb,
+    y_out,
+    x_out,
+    P_out,
+):
+    """The closed loop's fused step: y_out[m] = G raw + noise (raw [15] clean channels,
+    noise [m] this sample's noise and bias), then ``quad_ekf_step`` in place on z, Pz, and
+    x_out [8], P_out [8, 8] = the state's estimate and covariance. Returns NIS."""
+    m = G.shape[0]
+    for i in range(m):
+        acc = noise[i]
+        for j in range(15):
+            acc += G[i, j] * raw[j]
+        y_out[i] = acc
+    nis = quad_ekf_step(z, Pz, u, y_out, p, dt, G, Su, Sa, Sd, Sb, R, predict, iterations, nd, nb)
+    for i in range(8):
+        x_out[i] = z[i]
+        for j in range(8):
+            P_out[i, j] = Pz[i, j]
+    return nis
+
+
 # ----------------------------------------------------------------------------------------
 # Filters.
 # ----------------------------------------------------------------------------------------
@@ -801,29 +841,51 @@ class OutputFeedback:
         self.nis = np.full(steps + 1, np.nan)
         self.times = np.full(steps + 1, np.nan)
         self._u0 = np.zeros(qm.NU)
+        self._imu = sensors.set.uses_imu
 
     def start(self, x_guess, seed: int) -> None:
         self.sensors.reset(seed)
+        self._noise = self.sensors.noise_sequence(len(self.Y))  # [steps + 1, m]
         if self.estimator is not None:
             self.estimator.reset(x_guess)
 
     def observe(self, k: int, plant, u_prev) -> np.ndarray:
-        y = self.sensors.measure(plant.sensor_readings(state=self.sensors.needs_state))
-        self.Y[k] = y
-        if self.estimator is None:  # the full set: the controller reads y itself
-            self.Xe[k] = y
-            return y
         est = self.estimator
+        raw = plant.sensor_readings(state=self.sensors.needs_state, imu=self._imu)
         u = self._u0 if u_prev is None else u_prev
-        fast = getattr(est, "step_unchecked", None)
-        if fast is None:  # any filter with the public interface
-            x = est.update(y, u)
-        else:  # the loop's own data: no validation, the step timed here
+        if isinstance(est, ExtendedKalmanFilter):  # one compiled call: y, the step, records
             t0 = time.perf_counter()
-            est.nis = fast(y, u)
+            est.nis = self.nis[k] = observe_step(
+                raw,
+                self._noise[k],
+                est._G,
+                est.z,
+                est.Pz,
+                u,
+                est._p,
+                est.dt,
+                est._Su,
+                est._Sa,
+                est._Sd,
+                est._Sb,
+                est.R,
+                not est._first,
+                est.iterations,
+                est.nd,
+                est.nb,
+                self.Y[k],
+                self.Xe[k],
+                self.P[k],
+            )
+            est._first = False
             self.times[k] = (time.perf_counter() - t0) * 1e6
-            x = est.x
-        self.Xe[k] = x
+            return self.Xe[k]
+        y = self.sensors.G @ raw + self._noise[k]
+        self.Y[k] = y
+        if est is None:  # the full set: the controller reads y itself
+            self.Xe[k] = y
+            return self.Xe[k]
+        self.Xe[k] = est.update(y, u)  # any filter with the public interface
         self.P[k] = est.P
         self.nis[k] = est.nis
         return self.Xe[k]

@@ -402,6 +402,11 @@ class Sensors:
         """y = G (raw + bias + noise) [m]."""
         return self.G @ raw + self._Gb + self._Gstd @ self.rng.standard_normal(NR)
 
+    def noise_sequence(self, n: int) -> np.ndarray:
+        """The next n samples' G (bias + noise) [n, m] at once (the same draws as n calls
+        of ``measure``): y_k = G raw_k + noise_sequence(n)[k]."""
+        return self._Gb + self.rng.standard_normal((n, NR)) @ self._Gstd.T
+
 
 # ----------------------------------------------------------------------------------------
 # MuJoCo: the MJCF's sensors by name.

@@ -184,3 +184,13 @@ def test_pose_imu_needs_the_accelerometer_model_error(lqr_prepared):
     trusting = Scenario(mismatch=mm, sensors="pose+imu", process_noise="accel_model=0")
     bad = simulate(lqr_prepared, trusting)
     assert bad.verdict.verdict != "tracked"
+
+
+def test_position_stage_readings_equal_mj_forward_for_pose_channels():
+    plant = MujocoPlant(dt=DT)
+    plant.reset(np.array([0.1, 0.2, 0.3, 0.1, 0.5, 0.2, 1.0, 0.5]))
+    plant.step(np.array([0.7, 0.01]))
+    fast = plant.sensor_readings(imu=False)
+    full = plant.sensor_readings()
+    np.testing.assert_array_equal(fast[:4], full[:4])  # mocap and encoder
+    np.testing.assert_array_equal(fast[7:], full[7:])  # the state

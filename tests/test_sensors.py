@@ -170,3 +170,11 @@ def test_noise_matches_its_covariance_and_biases_are_constant_and_seeded():
     again = S.Sensors("pose+imu", seed=5)
     np.testing.assert_array_equal(again.bias, imu.bias)
     assert not np.array_equal(S.Sensors("pose+imu", seed=6).bias, imu.bias)
+
+
+def test_noise_sequence_equals_successive_measurements():
+    a, b = S.Sensors("pose+imu", seed=3), S.Sensors("pose+imu", seed=3)
+    raw = np.linspace(-1.0, 2.0, S.NR)
+    one_by_one = np.array([a.measure(raw) for _ in range(7)])
+    at_once = b.G @ raw + b.noise_sequence(7)
+    np.testing.assert_allclose(at_once, one_by_one, rtol=0, atol=1e-14)
