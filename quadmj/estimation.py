@@ -29,7 +29,12 @@ EKF step (``update(y, u_prev)``), the textbook form with Joseph's covariance upd
   update   r = y - h(x-, u_prev),  S = H P- H' + R,  K = P- H' S^-1
            x = x- + K r,  P = (I - K H) P- (I - K H)' + K R K',  NIS = r' S^-1 r
 
-One step is a single compiled kernel (numba, like the Newton kernels), ~a few us.
+Augmented states (``ExtendedKalmanFilter``): a disturbance acceleration d [2] on (vx, vy)
+(a random walk; offset-free estimation under constant model errors) and, optionally, the
+IMU biases b [3]; the filter's R adds an accelerometer model error (``ProcessNoise.
+accel_model``) to the sensors' white noise. ``iterations`` > 1 is the iterated EKF
+(estimator "iekf"). One step is a single compiled kernel (numba, like the Newton
+kernels), 5-7 us.
 
 Consistency: the normalized estimation error squared NEES_k = e_k' P_k^-1 e_k (e = x -
 x_est) of a consistent filter is chi-square with n = 8 degrees of freedom; its average
