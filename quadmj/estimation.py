@@ -460,42 +460,33 @@ def linear_kf_step(x, P, u, y, A, B, C, Q, R, predict):
 
 
 @_jit
-def observe_step(
-    raw,
-    noise,
-    G,
-    z,
-    Pz,
-    u,
-    p,
-    dt,
-    Su,
-    Sa,
-    Sd,
-    Sb,
-    R,
-    predict,
-    iterations,
-    nd,
-    nb,
-    y_out,
-    x_out,
-    P_out,
-):
-    """The closed loop's fused step: y_out[m] = G raw + noise (raw [15] clean channels,
-    noise [m] this sample's noise and bias), then ``quad_ekf_step`` in place on z, Pz, and
-    x_out [8], P_out [8, 8] = the state's estimate and covariance. Returns NIS."""
+def observe_step(raw, noise, k, consts, ints, G, R, z, Pz, u, predict, Y, Xe, Ps):
+    """The closed loop's fused step at sample k: Y[k] = G raw + noise[k] (raw [15] clean
+    channels, noise [N, m] the run's noise and bias), ``quad_ekf_step`` in place on z, Pz,
+    and Xe[k] [8], Ps[k] [8, 8] = the state's estimate and covariance. Returns NIS.
+    consts = [p (6), dt, Su (4), Sa (16), Sd (2), Sb (3)], ints = [iterations, nd, nb]
+    (``ExtendedKalmanFilter._packed``; few arguments: each costs ~0.1 us to pass)."""
     m = G.shape[0]
+    y = Y[k]
     for i in range(m):
-        acc = noise[i]
+        acc = noise[k, i]
         for j in range(15):
             acc += G[i, j] * raw[j]
-        y_out[i] = acc
-    nis = quad_ekf_step(z, Pz, u, y_out, p, dt, G, Su, Sa, Sd, Sb, R, predict, iterations, nd, nb)
+        y[i] = acc
+    p = consts[0:6]
+    dt = consts[6]
+    Su = consts[7:11].reshape((2, 2))
+    Sa = consts[11:27].reshape((4, 4))
+    Sd = consts[27:29]
+    Sb = consts[29:32]
+    nis = quad_ekf_step(
+        z, Pz, u, y, p, dt, G, Su, Sa, Sd, Sb, R, predict, ints[0], ints[1], ints[2]
+    )
+    x, P = Xe[k], Ps[k]
     for i in range(8):
-        x_out[i] = z[i]
+        x[i] = z[i]
         for j in range(8):
-            P_out[i, j] = Pz[i, j]
+            P[i, j] = Pz[i, j]
     return nis
 
 
@@ -641,6 +632,12 @@ class ExtendedKalmanFilter(_KalmanBase):
                 "the measurement covariance R must be positive definite (a sensor set with "
                 "zero noise needs an explicit R for the filter)"
             )
+        self._packed = (
+            np.concatenate(
+                [self._p, [self.dt], self._Su.ravel(), self._Sa.ravel(), self._Sd, self._Sb]
+            ),
+            np.array([self.iterations, self.nd, self.nb], dtype=np.int64),
+        )
         self.reset(np.zeros(self.n))
 
     def reset(self, x0_guess, P0=None) -> None:
@@ -860,27 +857,22 @@ class OutputFeedback:
         u = self._u0 if u_prev is None else u_prev
         if isinstance(est, ExtendedKalmanFilter):  # one compiled call: y, the step, records
             t0 = time.perf_counter()
+            consts, ints = est._packed
             est.nis = self.nis[k] = observe_step(
                 raw,
-                self._noise[k],
+                self._noise,
+                k,
+                consts,
+                ints,
                 est._G,
+                est.R,
                 est.z,
                 est.Pz,
                 u,
-                est._p,
-                est.dt,
-                est._Su,
-                est._Sa,
-                est._Sd,
-                est._Sb,
-                est.R,
                 not est._first,
-                est.iterations,
-                est.nd,
-                est.nb,
-                self.Y[k],
-                self.Xe[k],
-                self.P[k],
+                self.Y,
+                self.Xe,
+                self.P,
             )
             est._first = False
             self.times[k] = (time.perf_counter() - t0) * 1e6

@@ -412,6 +412,27 @@ class Sensors:
 # MuJoCo: the MJCF's sensors by name.
 # ----------------------------------------------------------------------------------------
 
+
+@_jit
+def _read_into(sd, idx, lin, out):
+    """out[0:7] = the physical raw channels from sensordata (``SensorMap.read``), the
+    state channels out[7:15] = 0. idx = [position, pitch, encoder, accelerometer, gyro]
+    addresses; lin = [s_theta, r0_theta, s_alpha, s_alpha_theta, r0_alpha] (twin.T, r0)."""
+    p, pt, en, a, g = idx[0], idx[1], idx[2], idx[3], idx[4]
+    q_th, q_a = sd[pt], sd[en]
+    theta = lin[0] * q_th + lin[1]
+    alpha = lin[2] * q_a + lin[3] * q_th + lin[4]
+    out[0] = sd[p]
+    out[1] = sd[p + 2]
+    out[2] = theta
+    out[3] = alpha - theta
+    out[4] = sd[a]
+    out[5] = sd[a + 2]
+    out[6] = -sd[g + 1]  # the gyro: the body turns about -y by +theta
+    for i in range(7, 15):
+        out[i] = 0.0
+
+
 _SENSOR_TYPES = {
     "position": mujoco.mjtSensor.mjSENS_FRAMEPOS,
     "pitch": mujoco.mjtSensor.mjSENS_JOINTPOS,
@@ -462,8 +483,11 @@ class SensorMap:
         self._pos, self._pitch, self._enc = a["position"], a["pitch"], a["encoder"]
         self._acc, self._gyro = a["accelerometer"], a["gyro"]
         # theta = s_t q_theta + r0_t; alpha = s_a q_alpha + s_at q_theta + r0_a (twin.T, r0)
-        self._lin = tuple(float(v) for v in (twin.T[3, 3], twin.r0[3], twin.T[2, 2]))
-        self._lin += (float(twin.T[2, 3]), float(twin.r0[2]))
+        lin = (twin.T[3, 3], twin.r0[3], twin.T[2, 2], twin.T[2, 3], twin.r0[2])
+        self._lin_arr = np.array(lin, dtype=np.float64)
+        self._idx = np.array(
+            [self._pos, self._pitch, self._enc, self._acc, self._gyro], dtype=np.int64
+        )
 
     @staticmethod
     def _check_object(model, twin: TwinMap, role: str, name: str, sid: int) -> None:
@@ -497,24 +521,7 @@ class SensorMap:
         ``mj_forward`` first so that the sensors see the current state); ``state=False``
         leaves the state channels at 0 (for the sets that do not read them: faster)."""
         out = np.empty(NR) if out is None else out
-        sd = data.sensordata.tolist()  # one conversion, then Python floats
-        s_t, r0_t, s_a, s_at, r0_a = self._lin
-        q_th, q_a = sd[self._pitch], sd[self._enc]
-        theta = s_t * q_th + r0_t
-        alpha = s_a * q_a + s_at * q_th + r0_a
-        a, p = self._acc, self._pos
-        # the gyro: the body turns about -y by +theta
-        out[:_NPHYS] = (
-            sd[p],
-            sd[p + 2],
-            theta,
-            alpha - theta,
-            sd[a],
-            sd[a + 2],
-            -sd[self._gyro + 1],
-        )
+        _read_into(data.sensordata, self._idx, self._lin_arr, out)
         if state:
             out[_NPHYS:] = self.twin.state(data)
-        else:
-            out[_NPHYS:] = 0.0
         return out

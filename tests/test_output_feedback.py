@@ -194,3 +194,27 @@ def test_position_stage_readings_equal_mj_forward_for_pose_channels():
     full = plant.sensor_readings()
     np.testing.assert_array_equal(fast[:4], full[:4])  # mocap and encoder
     np.testing.assert_array_equal(fast[7:], full[7:])  # the state
+
+
+@pytest.mark.parametrize("name", ["pose+encoder", "pose+imu", "full"])
+def test_the_loops_fused_filter_step_equals_the_public_update(name):
+    """run_closed_loop calls one compiled function per step; replaying its measurements
+    through ExtendedKalmanFilter.update gives the same estimates and covariances."""
+    plant = MujocoPlant(dt=DT)
+    x_opt = np.zeros((81, 8))
+    u_opt = np.tile([Params().hover_thrust, 0.0], (80, 1))
+    cl = run_closed_loop(
+        plant,
+        _Hover(),
+        x0=np.array([0.01, 0.0, 0.2, 0.05, 0, 0, 0, 0]),
+        x_opt=x_opt,
+        u_opt=u_opt,
+        sensors=S.Sensors(name, seed=4),
+        estimator=E.ExtendedKalmanFilter(name, dt=DT),
+    )
+    ekf = E.ExtendedKalmanFilter(name, dt=DT)
+    ekf.reset(x_opt[0])
+    for k in range(len(cl.t)):
+        x = ekf.update(cl.y[k], cl.u[k - 1] if k else np.zeros(2))
+        np.testing.assert_allclose(cl.x_est[k], x, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(cl.P[k], ekf.P, rtol=1e-12, atol=1e-15)
