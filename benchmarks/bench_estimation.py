@@ -8,8 +8,9 @@
    the per-step time [us] (wall clock, and this process's CPU time, which a busy machine
    inflates less), on a hovering state with noisy measurements.
 2. The 30 s task-2 LQR closed loop in MuJoCo (rotor limits on, the report's start):
-   real-time factor with the true state and with each sensor set + EKF (median of
-   ``repeats`` runs; the design is computed once).
+   real-time factor (wall clock of the loop, and this process's CPU time) with the true
+   state and with each sensor set + EKF: medians of ``repeats`` interleaved rounds; the
+   design is computed once.
 """
 
 from __future__ import annotations
@@ -22,9 +23,10 @@ import numpy as np
 
 from quadmj import estimation as E
 from quadmj import sensors as S
+from quadmj.estimation import make_output_feedback
 from quadmj.params import Params
-from quadmj.runs import TrackSettings, prepare, simulate
-from quadmj.sim import Scenario
+from quadmj.runs import TrackSettings, make_controller, make_plant, prepare
+from quadmj.sim import Scenario, run_closed_loop
 from quadmj.tasks import get_task
 
 
@@ -60,21 +62,41 @@ def main() -> None:
             wall, cpu = bench_step(name, it, args.repeats)
             print(f"| {name} | {est} | {wall:.2f} | {cpu:.2f} |", flush=True)
     task = get_task("2")
-    prepared = prepare(task, TrackSettings(controller="lqr", ics=()))
-    print()
-    print("| LQR closed loop, task 2, MuJoCo | real time (median) | estimator step p50 [us] |")
-    print("|---|---|---|")
-    for sensors in (None, *S.SENSOR_SETS):
-        rtf, est = [], []
-        for _ in range(args.repeats):
-            res = simulate(prepared, Scenario(sensors=sensors))
-            cl = res.closed_loop
-            rtf.append(cl.t[-1] / cl.wall_time_s)
+    st = TrackSettings(controller="lqr", ics=())
+    prepared = prepare(task, st)
+    opt = prepared.optimization
+    configs = (None, *S.SENSOR_SETS)
+    wall: dict = {c: [] for c in configs}
+    cpu: dict = {c: [] for c in configs}
+    est: dict = {c: [] for c in configs}
+    for _ in range(args.repeats):  # interleaved rounds: the machine's load hits all alike
+        for sensors in configs:
+            sc = Scenario(sensors=sensors)
+            plant = make_plant(st, dt=task.dt, params=task.params, scenario=sc)
+            ctrl = make_controller(st, prepared.design)
+            fb = make_output_feedback(sc, dt=task.dt, params=task.params)
+            c0 = time.process_time()
+            cl = run_closed_loop(
+                plant, ctrl, x0=sc.initial_state(opt.x[0]), x_opt=opt.x, u_opt=opt.u, **fb
+            )
+            cpu[sensors].append(cl.t[-1] / (time.process_time() - c0))
+            wall[sensors].append(cl.t[-1] / cl.wall_time_s)
             if cl.x_est is not None:
-                est.append(res.metrics["estimation"]["step_time_us"]["p50"])
+                est[sensors].append(float(np.nanmedian(cl.estimator_stats["step_time_us"])))
+    print()
+    print(
+        "| LQR closed loop, task 2, MuJoCo | real time, wall (median) | real time, CPU "
+        "(median) | estimator step p50 [us] |"
+    )
+    print("|---|---|---|---|")
+    for sensors in configs:
         label = "true state" if sensors is None else f"{sensors} + EKF"
-        p50 = f"{statistics.median(est):.2f}" if est else "-"
-        print(f"| {label} | {statistics.median(rtf):.0f}x | {p50} |", flush=True)
+        p50 = f"{statistics.median(est[sensors]):.2f}" if est[sensors] else "-"
+        print(
+            f"| {label} | {statistics.median(wall[sensors]):.0f}x | "
+            f"{statistics.median(cpu[sensors]):.0f}x | {p50} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":
