@@ -218,3 +218,29 @@ def test_the_loops_fused_filter_step_equals_the_public_update(name):
         x = ekf.update(cl.y[k], cl.u[k - 1] if k else np.zeros(2))
         np.testing.assert_allclose(cl.x_est[k], x, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(cl.P[k], ekf.P, rtol=1e-12, atol=1e-15)
+
+
+def test_the_disturbance_state_removes_the_estimated_offset(lqr_prepared):
+    """A load x1.6 with pose+encoder: without the filter's disturbance state the estimate
+    is biased and the integral action holds the wrong position (offset, ~8 mm); with it
+    the run is tracked."""
+    from quadmj.runs import make_controller, make_plant
+    from quadmj.variants import Mismatch
+    from quadmj.verdict import judge
+
+    prep, task = lqr_prepared, lqr_prepared.task
+    sc = Scenario(mismatch=Mismatch(load_mass=1.6), sensors="pose+encoder")
+    verdicts = []
+    for disturbance in (False, True):
+        plant = make_plant(prep.settings, dt=task.dt, params=task.params, scenario=sc)
+        cl = run_closed_loop(
+            plant,
+            make_controller(prep.settings, prep.design),
+            x0=sc.initial_state(prep.optimization.x[0]),
+            x_opt=prep.optimization.x,
+            u_opt=prep.optimization.u,
+            sensors=S.Sensors("pose+encoder", seed=0),
+            estimator=E.ExtendedKalmanFilter("pose+encoder", dt=DT, disturbance=disturbance),
+        )
+        verdicts.append(judge(cl).verdict)
+    assert verdicts == ["offset", "tracked"]
