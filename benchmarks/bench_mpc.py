@@ -267,12 +267,16 @@ class CvxpyOSQP:
         return self.DU.value, wall, own, self.prob.status
 
 
-def same_qps_table(task, scenario_label: str, cvxpy_steps: int, tight_every: int) -> None:
+def same_qps_table(
+    task, scenario_label: str, cvxpy_steps: int, tight_every: int, save: str | None = None
+) -> None:
     cases = dict(plant_corners() + offset_corners())
     scenario = cases[scenario_label]
     settings = MPCSettings()
     prepared = prepare(task, TrackSettings(controller="mpc", ics=(), mpc=settings))
     qps = record_qps(prepared, scenario)
+    if save:
+        np.savez(save, t=np.array([t for t, _ in qps]), e0=np.array([e for _, e in qps]))
     d = prepared.design
     problem = MPCProblem(d, settings)
     print(
@@ -296,10 +300,12 @@ def same_qps_table(task, scenario_label: str, cvxpy_steps: int, tight_every: int
         cpus = [s[5] for s in sols.values()]
         owns = [s[2] for s in sols.values()]
         bad = sum(1 for s in sols.values() if not s[4])
-        err = max(
-            (float(np.max(np.abs(sols[t][0] - refs[t]))) for t in refs if t in sols and sols[t][4]),
-            default=float("nan"),
-        )
+        errs = {
+            t: float(np.max(np.abs(sols[t][0] - refs[t]))) for t in refs if t in sols and sols[t][4]
+        }
+        err = max(errs.values(), default=float("nan"))
+        worst = max(errs, key=errs.get) if errs else None
+        name = f"{name} (worst at step {worst})" if err > 1e-6 else name
         print(
             f"| {name} | {pct(walls)} | {pct(cpus)} | {pct(owns)} | {bad} | {err:.1e} |",
             flush=True,
@@ -459,6 +465,7 @@ def main() -> None:
     ap.add_argument("--cvxpy-steps", type=int, default=300)
     ap.add_argument("--tight-every", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--save-qps", metavar="FILE.npz", help="save table 2's (t, e0)")
     ap.add_argument(
         "--only", choices=("envelope", "same", "condense", "loop", "rti"), action="append"
     )
@@ -469,7 +476,7 @@ def main() -> None:
     if "envelope" in only and args.envelope != "none":
         envelope_table(task, args.envelope)
     if "same" in only:
-        same_qps_table(task, args.qps_from, args.cvxpy_steps, args.tight_every)
+        same_qps_table(task, args.qps_from, args.cvxpy_steps, args.tight_every, args.save_qps)
     if "condense" in only:
         condensing_table(task)
     if "loop" in only:
