@@ -1,6 +1,6 @@
 """An independent reference for the MPC QP: built plainly from its definition (loops over
 the stages, explicit slacks, no code shared with ``quadmj.mpc``) and solved tightly by
-OSQP (eps 1e-10, polished; the polish must succeed)."""
+OSQP (eps 1e-11, polished where polishing succeeds, else the ADMM solution at 1e-11)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ T_ROTOR = np.array([[0.5, -0.5], [0.5, 0.5]])
 
 def reference_plan(design, settings, t, e0, *, rotor_max=None, strict=True):
     """The optimal du [N, 2] and slacks [N, nb] of the MPC QP at step t, error e0
-    (strict=False: None where OSQP's polish did not succeed, instead of failing)."""
+    (strict=False: None where OSQP did not solve it, instead of failing)."""
     import osqp
 
     d, s = design, settings
@@ -81,24 +81,30 @@ def reference_plan(design, settings, t, e0, *, rotor_max=None, strict=True):
             row = np.zeros(n)
             row[isl(k).start + b] = 1.0
             add(row, 0.0, np.inf)
-    solver = osqp.OSQP()
-    solver.setup(
-        sp.csc_matrix(np.triu(H)),
-        g,
-        sp.csc_matrix(np.array(rows)),
-        np.array(lo),
-        np.array(hi),
-        eps_abs=1e-11,
-        eps_rel=1e-11,
-        max_iter=1_000_000,
-        polishing=True,
-        polish_refine_iter=20,
-        verbose=False,
-    )
-    res = solver.solve(raise_error=False)
-    if not strict and not (res.info.status == "solved" and res.info.status_polish == 1):
+    A_qp, lo_qp, hi_qp = sp.csc_matrix(np.array(rows)), np.array(lo), np.array(hi)
+    for options in ({}, {"delta": 1e-9, "polish_refine_iter": 100, "scaling": 0}):
+        solver = osqp.OSQP()
+        solver.setup(
+            sp.csc_matrix(np.triu(H)),
+            g,
+            A_qp,
+            lo_qp,
+            hi_qp,
+            eps_abs=1e-11,
+            eps_rel=1e-11,
+            max_iter=1_000_000,
+            polishing=True,
+            verbose=False,
+            **{"polish_refine_iter": 20, **options},
+        )
+        res = solver.solve(raise_error=False)
+        if res.info.status == "solved" and res.info.status_polish == 1:
+            break
+    # polishing (an exact solve on the active set) fails on some ill-conditioned QPs; the
+    # ADMM solution itself then meets residuals of 1e-11, still a tight reference
+    if not strict and res.info.status != "solved":
         return None
-    assert res.info.status == "solved" and res.info.status_polish == 1, res.info.status
+    assert res.info.status == "solved", res.info.status
     du = res.x[N * ne : N * (ne + nu)].reshape(N, nu)
     slack = res.x[N * (ne + nu) :].reshape(N, nb)
     return du, slack

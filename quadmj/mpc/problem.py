@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from quadmj import rotors
 from quadmj.model import NU, NX
 from quadmj.rotors import ROTOR_MATRIX
 from quadmj.tracking import TrackingDesign
@@ -75,13 +76,13 @@ class MPCProblem:
         self.rho, self.rho2 = s.rho, s.rho2
 
     def saturate(self, u: np.ndarray) -> tuple[np.ndarray, float]:
-        """The input u [2] projected onto the hard bounds (in rotor space for
-        bounds="rotor": each rotor thrust clipped to [0, rotor_max]), and the largest
-        excess before projection [N]."""
+        """The input u [2] projected onto the hard bounds (bounds="rotor": onto the rotor
+        limits as the LQR does, ``quadmj.rotors.saturate``, torque first), and the largest
+        rotor (or input) bound excess before projection [N]."""
         if self.rotor_max is not None:
             f = ROTOR_MATRIX @ u
             excess = float(max(-f.min(), f.max() - self.rotor_max, 0.0))
-            return _ROTOR_INV @ np.clip(f, 0.0, self.rotor_max), excess
+            return rotors.saturate(u, self.rotor_max), excess
         lo, hi = np.array(self.settings.u_min), np.array(self.settings.u_max)
         excess = float(np.max(np.maximum(lo - u, u - hi), initial=0.0))
         return np.clip(u, lo, hi), excess
