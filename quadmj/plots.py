@@ -19,6 +19,7 @@ from __future__ import annotations
 import itertools
 import os
 import pathlib
+import sys
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -66,11 +67,25 @@ def _figure(figsize, title: str | None = None, **margins):
     return fig
 
 
+def _pyplot():
+    """pyplot on the Agg backend (for modules that draw with it, e.g. ``quadmj.mpc.plots``;
+    the plots here use ``_figure``, which needs no pyplot)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def _save(fig, path: str | os.PathLike) -> pathlib.Path:
     path = pathlib.Path(path)
     with atomic_path(path, ".png") as tmp:
         # zlib level 1: ~4x faster to encode than the default 6, files ~1.3x larger
         fig.savefig(tmp, dpi=_DPI, format="png", pil_kwargs={"compress_level": 1})
+    plt = sys.modules.get("matplotlib.pyplot")
+    if plt is not None:  # a pyplot figure: release it (a no-op for the others)
+        plt.close(fig)
     return path
 
 
@@ -311,10 +326,42 @@ def plot_tracking_errors(path, t, errors: Mapping[str, np.ndarray], *, title: st
     return _save(fig, path)
 
 
-def plot_inputs(path, t, u, u_opt, *, lower=None, upper=None, title: str) -> pathlib.Path:
-    """Inputs u: [N-1, 2] against u_opt with the bounds (lower, upper: [2]) if given."""
-    fig, axes = _grid(title, 2, 1, figsize=(9, 5.5))
+def plot_inputs(
+    path,
+    t,
+    u,
+    u_opt,
+    *,
+    lower=None,
+    upper=None,
+    rotor_max=None,
+    u_cmd=None,
+    title: str,
+) -> pathlib.Path:
+    """Inputs u: [N-1, 2] against u_opt with the bounds (lower, upper: [2]) if given; with
+    ``rotor_max`` [N] two more panels show the rotor thrusts Fl, Fr against their limits
+    [0, rotor_max], with what the controller asked for (``u_cmd`` [N-1, 2]) if it differs."""
+    from quadmj.rotors import to_rotors
+
+    rows = 4 if rotor_max is not None else 2
+    fig, axes = _grid(title, rows, 1, figsize=(9, 2.75 * rows))
     tt = np.asarray(t)[: len(u)]
+    if rotor_max is not None:
+        f, f_opt = to_rotors(u), to_rotors(u_opt[: len(u)])
+        f_cmd = to_rotors(u_cmd) if u_cmd is not None else None
+        for j, ax in enumerate(axes[2:]):
+            _line(ax, tt, f_opt[:, j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
+            if f_cmd is not None and np.nanmax(np.abs(f_cmd - f), initial=0.0) > 1e-9:
+                _line(ax, tt, f_cmd[:, j], color=_COLORS["bound"], lw=0.8, alpha=0.7,
+                      label="asked (before the limits)")  # fmt: skip
+            _line(ax, tt, f[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
+            for level in (0.0, rotor_max):
+                ax.axhline(level, color=_COLORS["bound"], ls=":", lw=1.2)
+            ax.set_ylabel(f"{('Fl', 'Fr')[j]} [N]")
+            _ticks(ax)
+            ax.legend(fontsize=8, loc="upper right")
+        axes[2].set_title(f"rotor thrusts, limits [0, {rotor_max:.3f}] N", fontsize=9)
+        axes = axes[:2]
     for j, ax in enumerate(axes):
         _line(ax, tt, u_opt[: len(u), j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
         _line(ax, tt, u[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
@@ -340,5 +387,5 @@ def plot_inputs(path, t, u, u_opt, *, lower=None, upper=None, title: str) -> pat
             )
         _label(ax, 8 + j)
     axes[0].legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("t [s]")
+    fig.axes[-1].set_xlabel("t [s]")
     return _save(fig, path)

@@ -30,6 +30,7 @@ from quadmj.errors import InputError
 from quadmj.newton import NewtonOptions, quasi_static_guess
 from quadmj.params import Params
 from quadmj.reference import REFERENCE_KINDS, VELOCITY_MODES, Reference, build_reference
+from quadmj.tracking import TrackingConfig
 
 __all__ = ["TASKS", "Problem", "Task", "get_task", "load_overrides", "task_names"]
 
@@ -54,7 +55,8 @@ class Task:
     reference: step | smooth | doubles. duration [s] and dt [s]: TT = round(duration/dt).
     start, end: (xp, yp) of the two hovering equilibria [m]. Q [8], R [2], QT [8]: the
     diagonal weights. velocity: report | consistent (``quadmj.reference``). guess: hover |
-    quasistatic. newton: ``NewtonOptions``. params: ``Params`` of the model.
+    quasistatic. newton: ``NewtonOptions``. params: ``Params`` of the model. tracking:
+    ``quadmj.tracking.TrackingConfig``, the tracking controllers' own weights.
     """
 
     name: str
@@ -70,6 +72,7 @@ class Task:
     guess: str = "hover"
     newton: NewtonOptions = dataclasses.field(default_factory=NewtonOptions)
     params: Params = dataclasses.field(default_factory=Params)
+    tracking: TrackingConfig = dataclasses.field(default_factory=TrackingConfig)
 
     def __post_init__(self) -> None:
         if self.reference not in REFERENCE_KINDS:
@@ -192,6 +195,8 @@ def load_overrides(path: str | os.PathLike) -> dict[str, Any]:
 def _convert(value: Any, like: Any, key: str) -> Any:
     """Convert ``value`` (often a string) to the type of the current value ``like``."""
     try:
+        if like is None:  # an optional number (e.g. params.F_max): "none" keeps the default
+            return None if str(value).strip().lower() in ("none", "") else float(value)
         if isinstance(like, bool):
             if isinstance(value, str):
                 if value.lower() not in ("true", "false", "1", "0", "yes", "no"):

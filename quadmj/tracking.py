@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 
 from quadmj import lqr
@@ -42,9 +43,61 @@ from quadmj.errors import InputError
 from quadmj.model import NU, NX, as_float_array, check_dt
 from quadmj.params import Params
 
-__all__ = ["LQRController", "TrackingDesign", "TrackingWeights", "design_tracking"]
+__all__ = [
+    "LQRController",
+    "TrackingConfig",
+    "TrackingDesign",
+    "TrackingWeights",
+    "design_tracking",
+]
 
 _POSITION = (0, 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackingConfig:
+    """The tracking design's own settings (a task's ``tracking`` table, ``--set
+    tracking.R=1,20``): diagonal weights Q [8], R [2], QT [8] (empty: the task's Newton
+    weights, the report's choice for its LQR: ``--set tracking.Q= --set tracking.R=
+    --set tracking.Qi=300,300``), Qi [2] on the integral of the position error; for the
+    MPC its horizon [steps] and terminal_scale (the terminal weight is terminal_scale
+    times the LQR cost-to-go).
+
+    The defaults are chosen for robustness with rotor limits (README, "the envelope"):
+    against the report's weights they weight the position 50x and its integral 100x
+    (a disturbance such as a gust is rejected within the pendulum's period instead of
+    drifting), the drone's pitch rate 25x and its torque input 25x (a pitch loop that
+    saturates the rotors into a bang-bang limit cycle with the report's weights, and goes
+    unstable with a 20-30 ms rotor lag, is damped and slower). Measured on task 2 in
+    MuJoCo: every single plant change of the envelope tracked, gusts of 3 m/s 22 mm RMS
+    (report weights: 55 mm, and lag, large offsets diverge)."""
+
+    Q: tuple[float, ...] = (1000.0, 2000.0, 5.0, 5.0, 40.0, 40.0, 20.0, 100.0)
+    R: tuple[float, ...] = (1.0, 50.0)
+    QT: tuple[float, ...] = ()
+    Qi: tuple[float, ...] = (30000.0, 30000.0)
+    horizon: int = 20
+    terminal_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name, size in (("Q", NX), ("R", NU), ("QT", NX), ("Qi", 2)):
+            value = tuple(float(v) for v in np.ravel(getattr(self, name)))
+            if value and (len(value) != size or not all(np.isfinite(value)) or min(value) < 0):
+                raise InputError(
+                    f"tracking.{name} must be {size} finite numbers >= 0 (or empty for the "
+                    f"task's weights), got {getattr(self, name)!r}"
+                )
+            object.__setattr__(self, name, value)
+        if not self.Qi:
+            raise InputError("tracking.Qi must be 2 numbers >= 0")
+        if self.R and min(self.R) <= 0:
+            raise InputError(f"tracking.R must be > 0, got {self.R}")
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, (int, np.integer)):
+            raise InputError(f"tracking.horizon must be an integer, got {self.horizon!r}")
+        if self.horizon < 1:
+            raise InputError(f"tracking.horizon must be >= 1, got {self.horizon}")
+        if not (np.isfinite(self.terminal_scale) and self.terminal_scale > 0):
+            raise InputError(f"tracking.terminal_scale must be > 0, got {self.terminal_scale!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,11 +116,21 @@ class TrackingWeights:
             object.__setattr__(self, name, value)
 
     @classmethod
+    def report(cls, task) -> TrackingWeights:
+        """The report's choice: the task's Newton weights, Qi = 300 (today's integral)."""
+        return cls(Q=task.Q, R=task.R, QT=task.QT, Qi=(300.0, 300.0))
+
+    @classmethod
     def from_task(cls, task, *, Qi: tuple[float, float] | None = None) -> TrackingWeights:
-        """The Newton weights of ``task`` (the report's choice for its LQR), and Qi."""
-        if Qi is None:
-            return cls(Q=task.Q, R=task.R, QT=task.QT)
-        return cls(Q=task.Q, R=task.R, QT=task.QT, Qi=Qi)
+        """The weights of ``task.tracking``, falling back to the task's Newton weights (the
+        report's choice for its LQR); ``Qi`` overrides the integral weight."""
+        cfg = getattr(task, "tracking", None) or TrackingConfig()
+        return cls(
+            Q=cfg.Q or task.Q,
+            R=cfg.R or task.R,
+            QT=cfg.QT or task.QT,
+            Qi=cfg.Qi if Qi is None else Qi,
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,29 +261,92 @@ def design_tracking(
 
 
 class LQRController:
-    """Time-varying LQR about the optimal trajectory: u_t = u*_t + K_t e_t.
+    """Time-varying LQR about the optimal trajectory: u_t = sat(u*_t + K_t e_t).
+
+    ``rotor_max`` [N]: the rotors' thrust limit; the law's output is saturated in rotor
+    space, torque first (``quadmj.rotors.saturate``: Fd kept up to +-rotor_max, Fs clipped
+    to what Fd leaves), so the plant applies it as it is. None: no saturation (the
+    report's unlimited rotors).
+
+    Anti-windup (``anti_windup=True``) by conditional integration: while a rotor is
+    saturated, the integral of the position error is frozen. A saturated rotor means the
+    error is a transient the input cannot follow anyway; integrating it would only store
+    an error the integrator must unwind once the rotor leaves its limit (the overshoot of
+    wind-up). Freezing is the simplest scheme that needs no extra gain to tune, keeps the
+    integrator exactly as designed whenever the rotors are free, and cannot destabilize a
+    loop that is stable without saturation.
 
     Call ``reset()`` before a run, then ``u = ctrl(t, x_measured)`` at each step t.
     """
 
-    def __init__(self, design: TrackingDesign) -> None:
+    def __init__(
+        self,
+        design: TrackingDesign,
+        *,
+        rotor_max: float | None = None,
+        anti_windup: bool = True,
+    ) -> None:
         self.design = design
+        self.rotor_max = rotor_max
+        self.anti_windup = anti_windup
         self.name = "lqr" + ("" if design.integral else "-plain")
         self.reset()
 
     def reset(self) -> None:
+        d = self.design
+        if getattr(self, "_table", None) is None:  # one row per step: [x*_t, u*_t, K_t]
+            n = d.steps
+            self._table = np.ascontiguousarray(
+                np.hstack([d.x_ref[:n], d.u_ref, d.K.reshape(n, -1)])
+            )
+            self._cfg = np.array(
+                [d.dt, float(d.integral), -1.0 if self.rotor_max is None else self.rotor_max,
+                 float(self.anti_windup)]
+            )  # fmt: skip
         self.z = np.zeros(2)
-        self._e = np.zeros(self.design.ne)
-        self.stats: dict = {}
+        self._u = np.zeros(NU)
+        self._out = np.zeros(2)  # (saturated, excess) of the last step
+        self.stats: dict = {"saturated_steps": 0, "max_limit_excess": 0.0}
 
     def __call__(self, t: int, x: np.ndarray) -> np.ndarray:
-        d = self.design
-        k = min(t, d.steps - 1)
-        e = self._e
-        np.subtract(x, d.x_ref[min(t, len(d.x_ref) - 1)], out=e[:NX])
-        if d.integral:
-            e[NX:] = self.z
-        u = d.u_ref[k] + d.K[k] @ e
-        if d.integral:
-            self.z = self.z + d.dt * e[:2]  # z[t+1] = z[t] + dt (p - p*_t)
-        return u
+        k = t if t < len(self._table) else len(self._table) - 1
+        _lqr_step(np.asarray(x, dtype=float), self._table[k], self.z, self._cfg, self._u, self._out)
+        if self._out[0]:
+            self.stats["saturated_steps"] += 1
+            self.stats["max_limit_excess"] = max(self.stats["max_limit_excess"], self._out[1])
+        return self._u.copy()
+
+
+@numba.njit(cache=True)
+def _lqr_step(x, row, z, cfg, u, out):  # pragma: no cover - compiled
+    """One step of ``LQRController`` (compiled). row = [x*_t (8), u*_t (2), K_t (2 x n_e)
+    row-major]; cfg = [dt, integral, rotor_max (< 0: no limit), anti_windup]. Writes
+    u = sat(u* + K [x - x*; z]) into ``u`` and advances z in place (frozen while
+    saturated with anti-windup); out = (1 if saturated, the largest rotor excess asked
+    beyond [0, rotor_max])."""
+    nx = x.shape[0]
+    dt, integral, rotor_max, anti_windup = cfg[0], cfg[1] > 0.0, cfg[2], cfg[3] > 0.0
+    ne = nx + 2 if integral else nx
+    for i in range(2):
+        acc = row[nx + i]
+        base = nx + 2 + i * ne
+        for j in range(nx):
+            acc += row[base + j] * (x[j] - row[j])
+        if integral:
+            acc += row[base + nx] * z[0] + row[base + nx + 1] * z[1]
+        u[i] = acc
+    out[0] = 0.0
+    out[1] = 0.0
+    if rotor_max >= 0.0:
+        fl = 0.5 * (u[0] - u[1])
+        fr = 0.5 * (u[0] + u[1])
+        excess = max(max(-fl, -fr), max(fl - rotor_max, fr - rotor_max))
+        if excess > 0.0:
+            out[0] = 1.0
+            out[1] = excess
+            fd = min(max(u[1], -rotor_max), rotor_max)  # torque first (quadmj.rotors)
+            u[0] = min(max(u[0], abs(fd)), 2.0 * rotor_max - abs(fd))
+            u[1] = fd
+    if integral and not (out[0] > 0.0 and anti_windup):
+        z[0] += dt * (x[0] - row[0])  # z[t+1] = z[t] + dt (p - p*_t)
+        z[1] += dt * (x[1] - row[1])

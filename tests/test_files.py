@@ -151,7 +151,18 @@ def test_render_captions_come_from_the_run(tmp_path, monkeypatch, capsys):
     assert main(["render", str(tmp_path / "trajectory.npz"), "--label", "plan"]) == 0
     assert main(["render", str(run / "closed_loop.npz")]) == 0
     assert seen[0] == {"run": "plan", "trajectory": "optimal (Newton), task 2", "cost": "1.5"}
-    assert seen[1] == {"controller": "MPC (OSQP)", "plant": "Euler model", "verdict": "offset"}
+    assert seen[1] == {"controller": "MPC", "plant": "Euler model", "verdict": "offset"}
     argv = ["render", str(run / "closed_loop.npz"), "--label", "a", "--label", "b"]
     assert main(argv) == 2
     assert "one --label per file" in capsys.readouterr().err
+
+
+def test_render_without_opengl_is_one_line_exit_1(tmp_path, monkeypatch, capsys):
+    from quadmj.render import backend
+
+    np.savez(tmp_path / "run.npz", t=np.arange(5) * 0.1, x=np.zeros((5, 8)))
+    monkeypatch.setattr(backend, "_gl_status", (False, "no DISPLAY, no usable EGL (test)"))
+    assert main(["render", str(tmp_path / "run.npz"), "--out", str(tmp_path / "v.mp4")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "no usable EGL (test)" in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "v.mp4").exists()
