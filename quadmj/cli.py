@@ -752,7 +752,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from quadmj.render import select_gl_backend
 
         select_gl_backend()
-    from quadmj.errors import InputError
+    from quadmj.errors import InputError, RenderUnavailable
 
     if getattr(args, "out", "unset") is None and args.command == "optimize":
         args.out = f"runs/optimize-task{args.task}"
@@ -761,6 +761,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (InputError, FileNotFoundError) as exc:
         print(f"quadmj {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except RenderUnavailable as exc:  # no OpenGL or no encoder: one line, no traceback
+        print(f"quadmj {args.command}: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"quadmj {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
-__all__ = ["InputError"]
+__all__ = ["InputError", "RenderUnavailable"]
 
 
 class InputError(ValueError):
     """Input that quadmj cannot use; the message says what was wrong and what was expected."""
+
+
+class RenderUnavailable(RuntimeError):
+    """No OpenGL context (or no working video encoder) here, so no video can be made;
+    re-exported as ``quadmj.render.RenderUnavailable``."""

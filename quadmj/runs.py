@@ -840,6 +840,7 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
                 "x_ref": data.get("x_ref"),
                 "x_opt": data.get("x_opt"),
                 "u": data.get("u") if data.get("u") is not None and len(data["u"]) else None,
+                "rotor_max": _finite_or_none(data.get("rotor_max")),
                 "labels": _file_labels(p, data, mm, None if labels is None else labels[i]),
                 "model": model,
             }
@@ -859,6 +860,7 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
                 x_ref=r["x_ref"],
                 x_opt=r["x_opt"],
                 u=r["u"],
+                rotor_max=r["rotor_max"],
                 labels=r["labels"],
                 options=options,
                 progress=tick if progress else None,
@@ -885,14 +887,25 @@ def _file_labels(path, data: dict, mismatch, caption: str | None) -> dict:
     labels.update(_labels(controller, plant))
     if not mismatch.is_nominal:
         labels["mismatch"] = mismatch.describe()
+    verdict = str(data["verdict"]) if "verdict" in data else None
     summary = pathlib.Path(path).with_name("summary.json")
-    try:
-        verdict = json.loads(summary.read_text()).get("verdict") if summary.is_file() else None
-    except (OSError, ValueError):
-        verdict = None  # an unreadable summary only loses the caption
+    if verdict is None and summary.is_file():
+        try:
+            verdict = json.loads(summary.read_text()).get("verdict")
+        except (OSError, ValueError, AttributeError):
+            verdict = None  # an unreadable summary only loses the caption
     if verdict:
         labels["verdict"] = str(verdict)
     return labels
+
+
+def _finite_or_none(value) -> float | None:
+    """A recorded scalar as a float, None when absent or not finite (e.g. NaN: no limit)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return None
+    return v if np.isfinite(v) else None
 
 
 def _check_video_path(path) -> None:

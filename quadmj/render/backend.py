@@ -22,11 +22,9 @@ import sys
 
 import numpy as np
 
+from quadmj.errors import RenderUnavailable
+
 __all__ = ["Canvas", "RenderUnavailable", "gl_available", "require_gl", "select_gl_backend"]
-
-
-class RenderUnavailable(RuntimeError):
-    """No OpenGL context can be created here, so no video can be rendered."""
 
 
 _backend_choice: tuple[str | None, str] | None = None  # (backend, why), cached
