@@ -1,0 +1,280 @@
+"""Where campaign runs execute. Every executor ships the prepared designs (``shared``) to
+each worker ONCE and then sends only the small per-run items; results stream back in
+completion order, and the caller writes them to the database as they arrive.
+
+  ProcessPool(jobs)           the default: ``concurrent.futures.ProcessPoolExecutor`` with
+                              ``forkserver`` workers (all usable cores unless ``jobs``);
+                              ``shared`` reaches each worker through the pool initializer.
+                              A worker that dies (a crash, a kill) breaks the pool: a new
+                              pool is started and the unfinished runs are resubmitted.
+  DaskLocal(workers)          a ``distributed.LocalCluster`` of N single-threaded worker
+                              processes (``pip install 'quadmj[cluster]'``).
+  DaskScheduler(address)      an existing Dask cluster (``dask scheduler`` + ``dask worker``,
+                              dask-jobqueue, dask-kubernetes): a ``tcp://host:port`` address
+                              or a scheduler JSON file. ``shared`` is scattered to every
+                              worker (``broadcast``); a worker that dies has its runs
+                              rescheduled by Dask on the others.
+
+Dask is imported only by the Dask executors. Scripts that start an executor need an
+``if __name__ == "__main__":`` guard: worker processes re-import the main module.
+
+A run whose worker keeps dying (``max_attempts`` times) is returned as an error row, so a
+campaign always ends.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import Any
+
+from quadmj.errors import InputError
+
+__all__ = ["DaskLocal", "DaskScheduler", "ProcessPool", "execute", "make_executor"]
+
+Evaluate = Callable[..., dict]
+
+
+def execute(evaluate: Evaluate, shared: Mapping[str, Any], item, options: Mapping) -> dict:
+    """Worker side: one run -> its row; an exception becomes an ``error`` row (the
+    campaign goes on)."""
+    from quadmj.campaign.evaluate import worker_name
+
+    t0 = time.perf_counter()
+    try:
+        row = dict(evaluate(shared[item.controller], item, **options))
+    except Exception as exc:  # a run that raises is a result, not the campaign's end
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f" ({tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
+        row = {
+            "verdict": "error",
+            "reasons": [f"{type(exc).__name__}: {exc}"],
+            "error": f"{type(exc).__name__}: {exc}{where}",
+            "wall_s": time.perf_counter() - t0,
+        }
+    row["worker"] = worker_name()
+    return row
+
+
+def error_row(message: str) -> dict:
+    return {"verdict": "error", "reasons": [message], "error": message}
+
+
+def usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover
+        return os.cpu_count() or 1
+
+
+# -- local process pool -------------------------------------------------------------------
+
+_SHARED: Mapping[str, Any] | None = None
+
+
+def _init_worker(shared: Mapping[str, Any]) -> None:
+    global _SHARED
+    _SHARED = shared
+
+
+def _pool_task(evaluate: Evaluate, item, options: Mapping) -> dict:
+    assert _SHARED is not None, "worker not initialized"
+    return execute(evaluate, _SHARED, item, options)
+
+
+class ProcessPool:
+    """Local process pool of ``jobs`` workers (default: every usable core)."""
+
+    name = "process pool"
+
+    def __init__(self, jobs: int | None = None, *, max_attempts: int = 3) -> None:
+        if jobs is not None and (isinstance(jobs, bool) or int(jobs) < 1):
+            raise InputError(f"--jobs must be >= 1, got {jobs!r}")
+        self.workers = int(jobs) if jobs is not None else usable_cores()
+        self.max_attempts = max_attempts
+
+    def describe(self) -> str:
+        return f"process pool, {self.workers} workers"
+
+    def _pool(self, shared):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["quadmj.campaign.evaluate", "quadmj.runs", "quadmj.mpc"])
+        return ProcessPoolExecutor(
+            self.workers, mp_context=ctx, initializer=_init_worker, initargs=(shared,)
+        )
+
+    def run(
+        self, evaluate: Evaluate, shared, items: Sequence, options: Mapping
+    ) -> Iterator[tuple[Any, dict]]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures.process import BrokenProcessPool
+
+        todo = list(reversed(items))
+        attempts: dict[str, int] = {}
+        window = 4 * self.workers
+        pool = self._pool(shared)
+        running: dict = {}
+        try:
+            while todo or running:
+                while todo and len(running) < window:
+                    item = todo.pop()
+                    running[pool.submit(_pool_task, evaluate, item, options)] = item
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                broken = False
+                for fut in done:
+                    item = running.pop(fut)
+                    try:
+                        yield item, fut.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        attempts[item.run_id] = attempts.get(item.run_id, 0) + 1
+                        if attempts[item.run_id] >= self.max_attempts:
+                            msg = f"worker died {attempts[item.run_id]} times on this run"
+                            yield item, error_row(msg)
+                        else:
+                            todo.append(item)
+                if broken:  # every pending future of a broken pool fails: start anew
+                    for fut, item in running.items():
+                        fut.cancel()
+                        todo.append(item)
+                    running.clear()
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    pool = self._pool(shared)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+# -- Dask -----------------------------------------------------------------------------------
+
+
+def _dask_task(evaluate: Evaluate, shared, item, options: Mapping) -> dict:
+    return execute(evaluate, shared, item, options)
+
+
+class _Dask:
+    name = "dask"
+
+    def _client(self):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def run(
+        self, evaluate: Evaluate, shared, items: Sequence, options: Mapping
+    ) -> Iterator[tuple[Any, dict]]:
+        from distributed import as_completed
+
+        client = self._client()
+        try:
+            self.workers = max(1, sum(client.nthreads().values()))
+            shared_f = client.scatter([shared], broadcast=True, hash=False)[0]
+            todo = list(reversed(items))
+            window = max(64, 8 * self.workers)
+            futures: dict = {}
+
+            def submit(item):
+                fut = client.submit(
+                    _dask_task, evaluate, shared_f, item, options,
+                    key=f"quadmj-run-{item.run_id}-{os.getpid()}-{time.time_ns()}",
+                    pure=False,
+                )  # fmt: skip
+                futures[fut.key] = item
+                return fut
+
+            first = [submit(todo.pop()) for _ in range(min(window, len(todo)))]
+            ac = as_completed(first)
+            for fut in ac:
+                item = futures.pop(fut.key)
+                if fut.status == "finished":
+                    row = fut.result()
+                else:  # KilledWorker (a worker died on it too often), cancelled, ...
+                    exc = fut.exception() if fut.status == "error" else None
+                    row = error_row(f"{type(exc).__name__}: {exc}" if exc else fut.status)
+                fut.release()
+                yield item, row
+                if todo:
+                    ac.add(submit(todo.pop()))
+        finally:
+            self._close(client)
+
+    def _close(self, client) -> None:
+        client.close()
+
+
+def _import_dask():
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise InputError("--workers/--scheduler need Dask: pip install 'quadmj[cluster]'") from None
+
+
+class DaskLocal(_Dask):
+    """A ``distributed.LocalCluster`` of ``workers`` single-threaded processes."""
+
+    def __init__(self, workers: int) -> None:
+        if isinstance(workers, bool) or int(workers) < 1:
+            raise InputError(f"--workers must be >= 1, got {workers!r}")
+        _import_dask()
+        self.workers = int(workers)
+
+    def describe(self) -> str:
+        return f"Dask LocalCluster, {self.workers} workers"
+
+    def _client(self):
+        from distributed import Client, LocalCluster
+
+        self._cluster = LocalCluster(
+            n_workers=self.workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+        )
+        return Client(self._cluster)
+
+    def _close(self, client) -> None:
+        client.close()
+        self._cluster.close()
+
+
+class DaskScheduler(_Dask):
+    """An existing Dask cluster: ``tcp://host:port`` or a scheduler JSON file."""
+
+    def __init__(self, address: str, *, timeout: float = 30.0) -> None:
+        _import_dask()
+        self.address = str(address)
+        self.timeout = timeout
+        self.workers = 1
+
+    def describe(self) -> str:
+        return f"Dask scheduler {self.address}"
+
+    def _client(self):
+        from distributed import Client
+
+        try:
+            if os.path.isfile(self.address):
+                client = Client(scheduler_file=self.address, timeout=self.timeout)
+            else:
+                client = Client(self.address, timeout=self.timeout)
+        except (OSError, TimeoutError) as exc:
+            raise InputError(f"cannot reach the Dask scheduler {self.address}: {exc}") from None
+        client.wait_for_workers(1, timeout=self.timeout)
+        return client
+
+
+def make_executor(*, jobs: int | None = None, workers: int | None = None, scheduler=None):
+    """The executor of the CLI options (at most one of them)."""
+    given = [
+        n for n, v in (("--jobs", jobs), ("--workers", workers), ("--scheduler", scheduler)) if v
+    ]
+    if len(given) > 1:
+        raise InputError(f"choose one executor, got {' and '.join(given)}")
+    if scheduler:
+        return DaskScheduler(scheduler)
+    if workers:
+        return DaskLocal(workers)
+    return ProcessPool(jobs)
