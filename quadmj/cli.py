@@ -522,7 +522,257 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bar, no message")
     p.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     p.set_defaults(func=_cmd_render)
+    _add_sweep_parser(sub)
     return parser
+
+
+# -- sweep: robustness campaigns (quadmj.campaign) ------------------------------------------
+
+_SWEEP_SPEC_FLAGS = (
+    "task", "set", "config", "controllers", "vary", "samples", "seed", "perturb", "mismatch",
+    "noise", "plant", "model", "no_integral", "terminal", "horizon", "mpc_weights",
+    "sim_duration", "tol", "tol_window",
+)  # fmt: skip
+
+
+def _add_sweep_parser(sub) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="robustness campaign: every controller on many sampled scenarios",
+        description=(
+            "Run every controller on every scenario of a campaign (NAME=LO:HI ranges drawn "
+            "by a Latin hypercube, NAME=a,b,c grid axes; the same draws for every "
+            "controller) and write DIR/campaign.sqlite (one row per run, committed as runs "
+            "finish: the same command resumes), runs.csv, summary.json and plots. Runs on "
+            "a local process pool (default), a Dask LocalCluster (--workers N) or an "
+            "existing Dask cluster (--scheduler ADDRESS). 'quadmj sweep show DIR --run ID' "
+            "re-runs one scenario with its video. Exit code 0 when the campaign completes, "
+            "whatever its verdicts."
+        ),
+        epilog=(
+            "examples:\n"
+            "  quadmj sweep --task 2 --vary load_mass=0.5:1.6 --vary actuator_lag=0:0.03 "
+            "--samples 64 --out runs/sweep\n"
+            "  quadmj sweep --controllers lqr --vary alpha=-1:1 --vary theta=-0.4:0.4 "
+            "--workers 2\n"
+            "  quadmj sweep campaign.toml --scheduler tcp://10.0.0.5:8786\n"
+            "  quadmj sweep show runs/sweep --worst mpc\n"
+            "axes: any Mismatch field (load_mass, link_length, drone_mass, drone_inertia,\n"
+            "  rotor_arm, air_density, wind, gust, gust_period, actuator_lag, seed = gust\n"
+            "  seed), any initial offset (xp, yp, alpha, theta, vx, vy, w_alpha, w_theta),\n"
+            "  noise (sensor noise std), noise_seed\n"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "target",
+        nargs="*",
+        metavar="SPEC.toml | show DIR",
+        help="a campaign TOML file, or 'show DIR' to re-run one run of a campaign",
+    )
+    p.add_argument("--task", help="task: 1, 2 (default) or doubles")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="task override")
+    p.add_argument("--config", metavar="FILE.toml", help="task overrides from a TOML file")
+    p.add_argument("--controllers", metavar="LIST", help="comma list (default lqr,mpc)")
+    p.add_argument(
+        "--vary",
+        action="append",
+        metavar="NAME=LO:HI|NAME=a,b,c",
+        help="a varied axis: a uniform range or a grid (repeatable)",
+    )
+    p.add_argument("--samples", type=_positive_int, help="range draws per grid point (default 16)")
+    p.add_argument("--seed", type=int, help="sampling seed (default 0)")
+    p.add_argument(
+        "--perturb",
+        metavar="NAME=VALUE,...",
+        help="base initial offsets (default alpha=0.3,theta=0.25; '' none); a varied "
+        "offset replaces its base value",
+    )
+    p.add_argument("--mismatch", metavar="NAME=VALUE,...", help="base plant changes")
+    p.add_argument("--noise", type=float, metavar="STD", help="base sensor noise std")
+    p.add_argument("--plant", choices=("mujoco", "model"), help="plant (default mujoco)")
+    p.add_argument("--model", metavar="FILE.xml", help="MJCF of the MuJoCo plant")
+    p.add_argument("--no-integral", action="store_true", default=None, help="plain TV-LQR")
+    p.add_argument("--terminal", choices=("dare", "QT"), help="regulator terminal cost")
+    p.add_argument("--horizon", type=_positive_int, help="MPC horizon (default 20)")
+    p.add_argument("--mpc-weights", choices=("tracking", "report"), help="MPC weights")
+    p.add_argument(
+        "--sim-duration", type=_positive_float, metavar="S", help="simulate the first S s"
+    )
+    p.add_argument(
+        "--tol", type=_positive_float, metavar="M", help="verdict tolerance (default 0.005 m)"
+    )
+    p.add_argument(
+        "--tol-window",
+        type=_positive_float,
+        metavar="S",
+        help="the tolerance holds over the last S seconds (default 5)",
+    )
+    p.add_argument("--out", metavar="DIR", help="output folder (default runs/sweep-task<T>)")
+    p.add_argument(
+        "--jobs", type=_positive_int, metavar="N", help="local process pool size (default: cores)"
+    )
+    p.add_argument(
+        "--workers", type=_positive_int, metavar="N", help="a Dask LocalCluster of N workers"
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="an existing Dask scheduler: tcp://HOST:PORT or a scheduler JSON file",
+    )
+    p.add_argument("--no-plots", action="store_true", help="no PNG plots")
+    p.add_argument("--run", metavar="ID", help="show: the run to re-run (run_id)")
+    p.add_argument("--worst", metavar="CONTROLLER", help="show: that controller's worst run")
+    p.add_argument("--no-video", action="store_true", help="show: no MP4 video")
+    _add_video_options(p)
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+    p.set_defaults(func=_cmd_sweep)
+
+
+def _sweep_spec(args: argparse.Namespace):
+    """(CampaignSpec, out folder) from a TOML file or the flags."""
+    from quadmj.campaign.spec import (
+        CampaignSpec,
+        RunOptions,
+        load_spec_file,
+        parse_axis,
+        parse_controllers,
+    )
+    from quadmj.errors import InputError
+
+    if args.target:
+        if len(args.target) > 1:
+            raise InputError(f"sweep takes one SPEC.toml (or 'show DIR'), got {args.target}")
+        given = [f"--{f.replace('_', '-')}" for f in _SWEEP_SPEC_FLAGS if getattr(args, f)]
+        if given:
+            raise InputError(f"{args.target[0]} is the spec; drop {', '.join(given)}")
+        spec, out = load_spec_file(args.target[0])
+        return spec, args.out or out or f"runs/sweep-task{spec.task}"
+    task = args.task or "2"
+    overrides: dict = {}
+    if args.config:
+        from quadmj.tasks import load_overrides
+
+        overrides.update(load_overrides(args.config))
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
+        overrides[key.strip()] = value.strip()
+    run = {
+        k: v
+        for k, v in {
+            "plant": args.plant,
+            "model_path": args.model,
+            "integral": False if args.no_integral else None,
+            "terminal": args.terminal,
+            "horizon": args.horizon,
+            "mpc_weights": args.mpc_weights,
+            "sim_duration": args.sim_duration,
+            "tol": args.tol,
+            "tol_window": args.tol_window,
+        }.items()
+        if v is not None
+    }
+    spec = CampaignSpec(
+        task=task,
+        controllers=parse_controllers(args.controllers or "lqr,mpc"),
+        axes=tuple(parse_axis(v) for v in args.vary or ()),
+        samples=args.samples or 16,
+        seed=args.seed or 0,
+        perturb=args.perturb,
+        mismatch=args.mismatch or "",
+        noise=args.noise or 0.0,
+        run=RunOptions(**run),
+        overrides=overrides,
+    )
+    return spec, args.out or f"runs/sweep-task{task}"
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from quadmj.errors import InputError
+
+    if args.target[:1] == ["show"]:
+        return _cmd_sweep_show(args)
+    for flag in ("run", "worst"):
+        if getattr(args, flag):
+            raise InputError(f"--{flag} belongs to 'quadmj sweep show DIR'")
+    from quadmj.campaign.executors import make_executor
+    from quadmj.campaign.store import check_resumable
+    from quadmj.campaign.sweep import sweep
+
+    spec, out = _sweep_spec(args)
+    executor = make_executor(jobs=args.jobs, workers=args.workers, scheduler=args.scheduler)
+    check_resumable(out, spec)
+    if not args.quiet and not args.json:
+        print(f"sweep {spec.describe()} on the {executor.describe()} -> {out}", file=sys.stderr)
+    try:
+        result = sweep(
+            spec, out, executor=executor, progress=_show_progress(args), plots=not args.no_plots
+        )
+    except KeyboardInterrupt:
+        print(
+            f"quadmj sweep: interrupted; finished runs are in {out}/campaign.sqlite, "
+            "run the same command to resume",
+            file=sys.stderr,
+        )
+        return 130
+    summary = result.summary
+    if args.json:
+        print(json.dumps(_jsonable(summary), indent=2))
+    elif not args.quiet:
+        rate = result.ran / max(result.timings.get("runs", 0.0), 1e-9)
+        print(
+            f"{summary['runs']} runs ({result.ran} now, {result.skipped} already done"
+            + (f", {rate:.1f} runs/s" if result.ran else "")
+            + f"), tol {spec.run.tol:g} m over the last {spec.run.tol_window:g} s"
+        )
+        rows = []
+        for name, c in summary["controllers"].items():
+            lo, hi = c["ci95"]
+            rows.append(
+                (
+                    name,
+                    f"tracked {c['tracked']}/{c['runs']} = {c['success_rate']:.0%} "
+                    f"[{lo:.0%}, {hi:.0%}]; offset {c['offset']}, diverged "
+                    f"{c['diverged']}, error {c['error']}; tail error p50 "
+                    f"{_mm(c['error_p50'])}, p90 {_mm(c['error_p90'])}; worst "
+                    f"{c['worst_run_id']}",
+                )
+            )
+        _print_table(rows)
+        print("files:")
+        _print_table([(k, str(v)) for k, v in result.files.items()])
+    return EXIT_OK
+
+
+def _cmd_sweep_show(args: argparse.Namespace) -> int:
+    from quadmj.errors import InputError
+
+    if len(args.target) != 2:
+        raise InputError("usage: quadmj sweep show DIR (--run ID | --worst CONTROLLER)")
+    video = _video_options(args)
+    if video is not None:
+        from quadmj.render import select_gl_backend
+
+        select_gl_backend()
+    from quadmj.campaign.sweep import show
+
+    row, run = show(
+        args.target[1], run_id=args.run, worst=args.worst, video=video,
+        progress=_show_progress(args),
+    )  # fmt: skip
+    summary = run.summary()
+    if args.json:
+        print(json.dumps(_jsonable({"row": row, "run": summary}), indent=2))
+    elif not args.quiet:
+        print(
+            f"{row['run_id']}: recorded {row['verdict']} (tail error {_mm(row['tail_error'])}),"
+            f" re-run {summary['status']}, final error {_mm(summary['final_error'])}"
+        )
+        _print_table([(k, str(v)) for k, v in run.files.items()])
+    return EXIT_OK
 
 
 def _positive_int(text: str) -> int:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import socket
-import threading
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -131,20 +130,15 @@ def _prepare(task, settings) -> Prepared:
     return Prepared(task, settings, opt.x, opt.u, design, steps)
 
 
-_LOCAL = threading.local()  # per worker thread: controller objects, reused across runs
-
-
 def _simulate(prepared: Prepared, scenario, *, steps=None, tol=0.005, window=5.0):
     from quadmj.metrics import tracking_metrics
     from quadmj.runs import make_controller, make_plant
     from quadmj.sim import run_closed_loop
 
     settings = dataclasses.replace(prepared.settings, scenario=scenario)
-    cache = _LOCAL.__dict__.setdefault("controllers", {})
-    key = id(prepared)
-    if key not in cache:  # one controller object per worker thread, reset() per run
-        cache[key] = (prepared, make_controller(settings, prepared.design))
-    controller = cache[key][1]
+    # A fresh controller per run: MPCController.reset() keeps OSQP's warm start, so a
+    # reused one would make a run depend on the run before it.
+    controller = make_controller(settings, prepared.design)
     plant = make_plant(settings, dt=prepared.task.dt, params=prepared.task.params)
     cl = run_closed_loop(
         plant,

@@ -156,8 +156,13 @@ def _dask_task(evaluate: Evaluate, shared, item, options: Mapping) -> dict:
     return execute(evaluate, shared, item, options)
 
 
+def _lost(exc) -> bool:
+    return type(exc).__name__ in ("FutureCancelledError", "CancelledError", "FuturesCancelledError")
+
+
 class _Dask:
     name = "dask"
+    max_attempts = 3
 
     def _client(self):  # pragma: no cover - abstract
         raise NotImplementedError
@@ -184,17 +189,30 @@ class _Dask:
                 futures[fut.key] = item
                 return fut
 
-            first = [submit(todo.pop()) for _ in range(min(window, len(todo)))]
-            ac = as_completed(first)
-            for fut in ac:
+            attempts: dict[str, int] = {}
+            ac = as_completed(
+                [submit(todo.pop()) for _ in range(min(window, len(todo)))],
+                with_results=True,
+                raise_errors=False,
+            )
+            for fut, result in ac:
                 item = futures.pop(fut.key)
-                if fut.status == "finished":
-                    row = fut.result()
-                else:  # KilledWorker (a worker died on it too often), cancelled, ...
-                    exc = fut.exception() if fut.status == "error" else None
-                    row = error_row(f"{type(exc).__name__}: {exc}" if exc else fut.status)
+                if fut.status == "finished" and isinstance(result, dict):
+                    row = result
+                elif fut.status == "error" and not _lost(result):
+                    # KilledWorker (its worker died allowed-failures times), or a task
+                    # that cannot be deserialized there: a result of its own
+                    row = error_row(f"{type(result).__name__}: {result}")
+                else:  # its result was lost with a worker before we fetched it: redo
+                    attempts[item.run_id] = attempts.get(item.run_id, 0) + 1
+                    if attempts[item.run_id] < self.max_attempts:
+                        todo.append(item)
+                        row = None
+                    else:
+                        row = error_row(f"lost {attempts[item.run_id]} times ({fut.status})")
                 fut.release()
-                yield item, row
+                if row is not None:
+                    yield item, row
                 if todo:
                     ac.add(submit(todo.pop()))
         finally:

@@ -164,7 +164,7 @@ def _boundary(ax, x, y, ok, xlim, ylim) -> bool:
     pts = (np.c_[x, y] - [xlim[0], ylim[0]]) / span
     gx, gy = np.meshgrid(np.linspace(0, 1, 60), np.linspace(0, 1, 60))
     grid = np.c_[gx.ravel(), gy.ravel()]
-    k = min(len(ok), max(3, int(round(math.sqrt(len(ok))))))
+    k = min(len(ok), max(3, round(math.sqrt(len(ok)))))
     d = np.linalg.norm(grid[:, None, :] - pts[None, :, :], axis=2)
     near = np.argsort(d, axis=1)[:, :k]
     share = ok[near].mean(axis=1).reshape(gx.shape)

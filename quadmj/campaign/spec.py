@@ -9,7 +9,7 @@ Axes (``NAME=LO:HI`` or ``NAME=a,b,c``):
                  scrambled Latin hypercube (``scipy.stats.qmc.LatinHypercube``, seeded by
                  ``seed``): each axis's range is cut into ``samples`` equal strata and every
                  stratum holds exactly one draw, for any ``samples`` (Sobol would need a
-                 power of two to keep its balance). LO == HI is a constant.
+                 power of two to keep its balance). LO < HI (for a constant: NAME=a).
   NAME=a,b,c     a grid axis: every value is combined with every other grid axis's values
                  and with every range draw (scenarios = product of grid sizes x samples).
 
@@ -226,6 +226,10 @@ def parse_axis(text: str | None = None, *, name: str | None = None, value: Any =
         hi = _number(hi_s, f"axis {name} HI")
         if lo > hi:
             raise InputError(f"axis {name}: LO > HI ({lo:g} > {hi:g}); write {name}=LO:HI")
+        if lo == hi:
+            raise InputError(
+                f"axis {name}: empty range {lo:g}:{hi:g}; for a constant write {name}={lo:g}"
+            )
         kind.check(lo)
         kind.check(hi)
         if kind.integer:

@@ -103,18 +103,10 @@ class Store:
         """Open ``out_dir/campaign.sqlite`` for ``spec``: create it, or check that it holds
         the same campaign (InputError naming the differences otherwise)."""
         from quadmj import __version__
-        from quadmj.campaign.spec import spec_differences
         from quadmj.io import ensure_dir
 
         path = pathlib.Path(out_dir) / DB_NAME
-        if path.exists():
-            old = read_spec(path)
-            diff = spec_differences(old, spec.to_dict())
-            if diff:
-                raise InputError(
-                    f"{path} holds another campaign ({'; '.join(diff)}); use another --out "
-                    "or delete the folder"
-                )
+        if check_resumable(out_dir, spec):
             return cls(path, [a.name for a in spec.axes])
         ensure_dir(out_dir)
         store = cls(path, [a.name for a in spec.axes])
@@ -202,3 +194,20 @@ def read_spec(path: str | os.PathLike) -> dict[str, Any]:
     except (sqlite3.Error, TypeError) as exc:
         raise InputError(f"{path} is not a quadmj campaign database: {exc}") from None
     return json.loads(text)
+
+
+def check_resumable(out_dir: str | os.PathLike, spec) -> bool:
+    """True if ``out_dir`` holds this campaign (resume), False if it holds none;
+    InputError naming the differences if it holds another."""
+    from quadmj.campaign.spec import spec_differences
+
+    path = pathlib.Path(out_dir) / DB_NAME
+    if not path.exists():
+        return False
+    diff = spec_differences(read_spec(path), spec.to_dict())
+    if diff:
+        raise InputError(
+            f"{path} holds another campaign ({'; '.join(diff)}); use another --out or "
+            "delete the folder"
+        )
+    return True

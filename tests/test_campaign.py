@@ -1,0 +1,321 @@
+"""Robustness campaigns (quadmj.campaign): spec validation and sampling, the database,
+resume, faults, and real executors (process pool, Dask LocalCluster, a dask scheduler with
+two dask workers of which one is killed). Short horizons keep it fast."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import pathlib
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from quadmj.campaign import evaluate as ev
+from quadmj.campaign.executors import DaskLocal, DaskScheduler, ProcessPool
+from quadmj.campaign.report import wilson
+from quadmj.campaign.spec import CampaignSpec, RunOptions, parse_axis
+from quadmj.campaign.sweep import sweep
+from quadmj.cli import main
+
+FAST = RunOptions(sim_duration=0.5, tol=0.05, tol_window=0.2)
+
+
+def small_spec(**kw) -> CampaignSpec:
+    base = dict(
+        task="2",
+        controllers=("lqr", "mpc"),
+        axes=(parse_axis("load_mass=0.6:1.5"), parse_axis("actuator_lag=0,0.02")),
+        samples=3,
+        seed=1,
+        run=FAST,
+    )
+    base.update(kw)
+    return CampaignSpec(**base)
+
+
+def db_rows(out) -> list[dict]:
+    conn = sqlite3.connect(pathlib.Path(out) / "campaign.sqlite")
+    conn.row_factory = sqlite3.Row
+    try:
+        return [dict(r) for r in conn.execute("SELECT * FROM runs")]
+    finally:
+        conn.close()
+
+
+def raising_evaluate(prepared, item, **options):
+    """Fault injection: scenario 1 raises, every other run is the real one."""
+    if item.scenario_id == 1:
+        raise RuntimeError("injected fault in scenario 1")
+    return ev.run_one(prepared, item, **options)
+
+
+def slow_evaluate(prepared, item, **options):
+    """The real run, made 0.3 s longer so that workers hold runs when one is killed."""
+    time.sleep(0.3)
+    return ev.run_one(prepared, item, **options)
+
+
+def check_complete(out, spec) -> list[dict]:
+    rows = db_rows(out)
+    ids = [r["run_id"] for r in rows]
+    assert len(rows) == spec.n_runs == spec.n_scenarios * len(spec.controllers)
+    assert len(set(ids)) == len(ids)
+    assert {(r["scenario_id"], r["controller"]) for r in rows} == {
+        (s, c) for s in range(spec.n_scenarios) for c in spec.controllers
+    }
+    summary = json.loads((pathlib.Path(out) / "summary.json").read_text())
+    assert summary["runs"] == len(rows)
+    for c, s in summary["controllers"].items():
+        mine = [r for r in rows if r["controller"] == c]
+        assert s["runs"] == len(mine)
+        for v in ("tracked", "offset", "diverged", "error"):
+            assert s[v] == sum(r["verdict"] == v for r in mine)
+        assert s["success_rate"] == pytest.approx(s["tracked"] / len(mine))
+        assert s["worst_run_id"] in {r["run_id"] for r in mine}
+    with open(pathlib.Path(out) / "runs.csv", newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert sorted(r["run_id"] for r in table) == sorted(ids)
+    return rows
+
+
+# -- spec ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["--vary", "load_mas=0.5:1"], "unknown axis 'load_mas'"),
+        (["--vary", "load_mass=1.6:0.5"], "LO > HI"),
+        (["--vary", "load_mass=1:1"], "empty range"),
+        (["--vary", "load_mass="], "needs LO:HI"),
+        (["--vary", "load_mass=0:2"], "must be > 0"),
+        (["--vary", "actuator_lag=-0.01:0.02"], "must be >= 0"),
+        (["--vary", "alpha=a:1"], "must be a number"),
+        (["--controllers", "lqr,pid"], "unknown controller 'pid'"),
+        (["--vary", "wind=0:2"], "not a valid plant"),
+        (["--task", "7"], "unknown task"),
+    ],
+)
+def test_bad_specs_exit_2_with_one_line(tmp_path, capsys, argv, words):
+    out = tmp_path / "sweep"
+    assert main(["sweep", *argv, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and "\n" not in err
+    assert not out.exists()  # validated before any output
+
+
+def test_bad_toml_spec(tmp_path, capsys):
+    path = tmp_path / "c.toml"
+    path.write_text('task = "2"\n[vary]\nload_mass = "0.5:1.6"\nbogus = [1, 2]\n')
+    assert main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 2
+    assert "unknown axis 'bogus'" in capsys.readouterr().err
+
+
+def test_latin_hypercube_grid_and_common_draws():
+    spec = CampaignSpec(
+        controllers=("lqr", "mpc"),
+        axes=(
+            parse_axis("load_mass=0.5:1.6"),
+            parse_axis("rotor_arm=0.8,1.2"),
+            parse_axis("alpha=-1:1"),
+        ),
+        samples=10,
+        seed=3,
+    )
+    points = spec.scenarios()
+    assert len(points) == spec.n_scenarios == 20
+    for value in (0.8, 1.2):  # each grid value carries the same 10 LHS draws
+        pts = [p for p in points if p.values["rotor_arm"] == value]
+        assert len(pts) == 10
+        for name, lo, hi in (("load_mass", 0.5, 1.6), ("alpha", -1.0, 1.0)):
+            v = np.array([p.values[name] for p in pts])
+            strata = np.floor((v - lo) / (hi - lo) * 10).astype(int)
+            assert sorted(strata) == list(range(10))  # one draw per stratum
+    assert len({p.scenario_seed for p in points}) == 20
+    items = ev.run_items(spec)
+    assert len(items) == 40 and len({i.run_id for i in items}) == 40
+    by_scenario: dict = {}
+    for it in items:
+        by_scenario.setdefault(it.scenario_id, []).append(it)
+    for its in by_scenario.values():  # common random numbers: one scenario, every controller
+        assert [i.controller for i in its] == ["lqr", "mpc"]
+        assert its[0].scenario == its[1].scenario and its[0].values == its[1].values
+    s = items[2].scenario  # a varied offset replaces the base one; the rest stays
+    assert s.perturb["alpha"] == items[2].values["alpha"] and s.perturb["theta"] == 0.25
+    assert s.mismatch.load_mass == items[2].values["load_mass"]
+    again = CampaignSpec.from_dict(spec.to_dict())
+    assert again.digest == spec.digest and again.scenarios() == points
+
+
+@pytest.mark.parametrize("k, n", [(0, 10), (3, 10), (10, 10), (17, 40), (1, 1)])
+def test_wilson_matches_scipy(k, n):
+    from scipy.stats import binomtest
+
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    assert wilson(k, n) == pytest.approx((ci.low, ci.high), abs=1e-12)
+
+
+# -- process pool: rows, resume, faults ---------------------------------------------------
+
+
+def test_pool_campaign_interrupt_and_resume(tmp_path, capsys):
+    spec = small_spec()
+    out = tmp_path / "c"
+
+    def stop(k, row):
+        if k == 4:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        sweep(spec, out, executor=ProcessPool(2), plots=False, on_row=stop)
+    assert len(db_rows(out)) == 4  # committed as they finished
+    res = sweep(spec, out, executor=ProcessPool(2), plots=True)
+    assert (res.ran, res.skipped) == (spec.n_runs - 4, 4)
+    rows = check_complete(out, spec)
+    assert res.files["error_cdf"].is_file()
+    assert all(r["verdict"] in ("tracked", "offset", "diverged") for r in rows)
+    # independent check of one row: the same scenario run directly, as `track` would
+    prepared = ev.prepare_all(spec)
+    item = ev.run_items(spec)[5]
+    direct = ev.run_one(prepared[item.controller], item, tol=FAST.tol, window=FAST.tol_window)
+    row = next(r for r in rows if r["run_id"] == item.run_id)
+    assert row["final_error"] == pytest.approx(direct["final_error"], rel=1e-9)
+    assert row["verdict"] == direct["verdict"]
+    # a complete campaign runs nothing again; a different spec on the same DIR: exit 2
+    assert sweep(spec, out, executor=ProcessPool(1), plots=False).ran == 0
+    argv = ["sweep", "--vary", "load_mass=0.6:1.5", "--vary", "actuator_lag=0,0.02"]
+    argv += ["--samples", "4", "--seed", "1", "--sim-duration", "0.5", "--tol", "0.05"]
+    argv += ["--tol-window", "0.2", "--out", str(out), "--quiet"]
+    assert main(argv) == 2
+    assert "samples 3 -> 4" in capsys.readouterr().err
+    assert len(db_rows(out)) == spec.n_runs
+
+
+def test_a_run_that_raises_is_recorded_and_the_rest_goes_on(tmp_path):
+    spec = small_spec(controllers=("lqr",), axes=(parse_axis("load_mass=0.6:1.5"),))
+    res = sweep(spec, tmp_path, executor=ProcessPool(2), plots=False, evaluate=raising_evaluate)
+    rows = check_complete(tmp_path, spec)
+    bad = [r for r in rows if r["verdict"] == "error"]
+    assert [r["scenario_id"] for r in bad] == [1]
+    assert "injected fault in scenario 1" in bad[0]["error"]
+    assert res.summary["controllers"]["lqr"]["error"] == 1
+    assert all(r["final_error"] is not None for r in rows if r["verdict"] != "error")
+
+
+# -- Dask: a LocalCluster, and a real scheduler with two workers of which one is killed ------
+
+pytest.importorskip("distributed")
+
+
+def test_dask_local_cluster_matches_the_pool(tmp_path):
+    spec = small_spec(axes=(parse_axis("load_mass=0.6:1.5"),), samples=3)
+    res = sweep(spec, tmp_path / "dask", executor=DaskLocal(2), plots=False)
+    assert res.ran == spec.n_runs
+    rows = check_complete(tmp_path / "dask", spec)
+    assert len({r["worker"] for r in rows}) >= 1
+    ref = sweep(spec, tmp_path / "pool", executor=ProcessPool(2), plots=False)
+    assert ref.ran == spec.n_runs
+    pool = {r["run_id"]: r for r in db_rows(tmp_path / "pool")}
+    for r in rows:  # the same physics wherever it runs
+        assert r["verdict"] == pool[r["run_id"]]["verdict"]
+        assert r["final_error"] == pytest.approx(pool[r["run_id"]]["final_error"], rel=1e-12)
+
+
+def _held_by(dask_scheduler, name):
+    """On the scheduler: the keys a worker is running."""
+    ws = next(w for w in dask_scheduler.workers.values() if w.name == name)
+    return [str(t.key) for t in ws.processing]
+
+
+def _dask_cli(tool: str) -> list[str]:
+    return [sys.executable, "-c", f"import sys; from distributed.cli.dask_{tool} import main; "
+            "sys.argv[0] = 'dask'; sys.exit(main())"]  # fmt: skip
+
+
+@pytest.fixture
+def dask_cluster(tmp_path):
+    """A `dask scheduler` and two `dask worker` processes (no nanny: a killed worker stays
+    dead) on loopback; yields (scheduler file, [worker processes])."""
+    sched_file = tmp_path / "scheduler.json"
+    here = str(pathlib.Path(__file__).parent)  # the workers import this module's helpers
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([here, os.environ.get("PYTHONPATH", "")])}
+    procs = [
+        subprocess.Popen(
+            [*_dask_cli("scheduler"), "--host", "127.0.0.1", "--port", "0",
+             "--scheduler-file", str(sched_file), "--no-dashboard"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        )
+    ]  # fmt: skip
+    try:
+        deadline = time.time() + 30
+        while not sched_file.exists() and time.time() < deadline:
+            time.sleep(0.1)
+        worker_cmd = [*_dask_cli("worker"), "--scheduler-file", str(sched_file)]
+        worker_cmd += ["--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard"]
+        workers = [
+            subprocess.Popen(
+                [*worker_cmd, "--name", f"w{i}"],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            for i in range(2)
+        ]
+        procs += workers
+        from distributed import Client
+
+        with Client(scheduler_file=str(sched_file), timeout=30) as c:
+            c.wait_for_workers(2, timeout=30)
+        yield sched_file, workers
+    finally:
+        for p in reversed(procs):
+            p.kill()
+            p.wait(timeout=10)
+
+
+def test_scheduler_worker_killed_mid_campaign(tmp_path, dask_cluster):
+    from distributed import Client
+
+    sched_file, workers = dask_cluster
+    victim = workers[0]
+    spec = small_spec(controllers=("lqr",), axes=(parse_axis("load_mass=0.6:1.5"),), samples=10)
+    seen: dict = {}
+    with Client(scheduler_file=str(sched_file), timeout=30) as observer:
+
+        def kill_when_busy():  # once rows arrive and w0 is running runs, kill it
+            deadline = time.time() + 60
+            while time.time() < deadline:
+                running = observer.run_on_scheduler(_held_by, name="w0")
+                if running and seen.get("rows", 0) >= 2:
+                    seen["held"] = running
+                    victim.send_signal(signal.SIGKILL)
+                    return
+                time.sleep(0.02)
+
+        killer = threading.Thread(target=kill_when_busy, daemon=True)
+        killer.start()
+        res = sweep(
+            spec, tmp_path, executor=DaskScheduler(str(sched_file)), plots=False,
+            on_row=lambda k, row: seen.__setitem__("rows", k), evaluate=slow_evaluate,
+        )  # fmt: skip
+        killer.join(timeout=60)
+    assert victim.wait(timeout=10) == -signal.SIGKILL
+    rows = check_complete(tmp_path, spec)
+    assert res.ran == spec.n_runs
+    held = [k for k in seen["held"] if k.startswith("quadmj-run-")]
+    assert held, "the killed worker was running nothing: the test proves nothing"
+    assert all(r["verdict"] != "error" for r in rows)
+    dead = f":{victim.pid}"
+    redone = {key.split("-")[2] for key in held}  # quadmj-run-s000007-lqr-...
+    by_id = {r["run_id"].split("-")[0]: r for r in rows}
+    for sid in redone:  # what the dead worker held was run elsewhere, exactly once
+        assert not by_id[sid]["worker"].endswith(dead)
+        assert by_id[sid]["verdict"] != "error"
