@@ -611,8 +611,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
 _SWEEP_SPEC_FLAGS = (
     "task", "set", "config", "controllers", "vary", "samples", "seed", "perturb", "mismatch",
-    "noise", "plant", "model", "no_integral", "terminal", "horizon", "mpc_weights",
-    "sim_duration", "tol", "tol_window",
+    "noise", "plant", "model", "rotor_limits", "no_anti_windup", "no_integral", "terminal",
+    "horizon", "mpc_weights", "sim_duration", "tol", "tol_window",
 )  # fmt: skip
 
 
@@ -639,9 +639,9 @@ def _add_sweep_parser(sub) -> None:
             "  quadmj sweep campaign.toml --scheduler tcp://10.0.0.5:8786\n"
             "  quadmj sweep show runs/sweep --worst mpc\n"
             "axes: any Mismatch field (load_mass, link_length, drone_mass, drone_inertia,\n"
-            "  rotor_arm, air_density, wind, gust, gust_period, actuator_lag, seed = gust\n"
-            "  seed), any initial offset (xp, yp, alpha, theta, vx, vy, w_alpha, w_theta),\n"
-            "  noise (sensor noise std), noise_seed\n"
+            "  rotor_arm, rotor_max, air_density, wind, gust, gust_period, actuator_lag,\n"
+            "  seed = gust seed), any initial offset (xp, yp, alpha, theta, vx, vy,\n"
+            "  w_alpha, w_theta), noise (sensor noise std), noise_seed\n"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -673,6 +673,12 @@ def _add_sweep_parser(sub) -> None:
     p.add_argument("--noise", type=float, metavar="STD", help="base sensor noise std")
     p.add_argument("--plant", choices=("mujoco", "model"), help="plant (default mujoco)")
     p.add_argument("--model", metavar="FILE.xml", help="MJCF of the MuJoCo plant")
+    p.add_argument(
+        "--rotor-limits", choices=("on", "off"), help="rotor thrusts in [0, F_max] (default on)"
+    )
+    p.add_argument(
+        "--no-anti-windup", action="store_true", default=None, help="LQR without anti-windup"
+    )
     p.add_argument("--no-integral", action="store_true", default=None, help="plain TV-LQR")
     p.add_argument("--terminal", choices=("dare", "QT"), help="regulator terminal cost")
     p.add_argument("--horizon", type=_positive_int, help="MPC horizon (default 20)")
@@ -746,6 +752,8 @@ def _sweep_spec(args: argparse.Namespace):
         for k, v in {
             "plant": args.plant,
             "model_path": args.model,
+            "rotor_limits": None if args.rotor_limits is None else args.rotor_limits == "on",
+            "anti_windup": False if args.no_anti_windup else None,
             "integral": False if args.no_integral else None,
             "terminal": args.terminal,
             "horizon": args.horizon,

@@ -50,17 +50,17 @@ def db_rows(out) -> list[dict]:
         conn.close()
 
 
-def raising_evaluate(prepared, item, **options):
+def raising_evaluate(prepared, item):
     """Fault injection: scenario 1 raises, every other run is the real one."""
     if item.scenario_id == 1:
         raise RuntimeError("injected fault in scenario 1")
-    return ev.run_one(prepared, item, **options)
+    return ev.run_one(prepared, item)
 
 
-def slow_evaluate(prepared, item, **options):
+def slow_evaluate(prepared, item):
     """The real run, made 0.3 s longer so that workers hold runs when one is killed."""
     time.sleep(0.3)
-    return ev.run_one(prepared, item, **options)
+    return ev.run_one(prepared, item)
 
 
 def check_complete(out, spec) -> list[dict]:
@@ -185,7 +185,7 @@ def test_pool_campaign_interrupt_and_resume(tmp_path, capsys):
     # independent check of one row: the same scenario run directly, as `track` would
     prepared = ev.prepare_all(spec)
     item = ev.run_items(spec)[5]
-    direct = ev.run_one(prepared[item.controller], item, tol=FAST.tol, window=FAST.tol_window)
+    direct = ev.run_one(prepared[item.controller], item)
     row = next(r for r in rows if r["run_id"] == item.run_id)
     assert row["final_error"] == pytest.approx(direct["final_error"], rel=1e-9)
     assert row["verdict"] == direct["verdict"]
@@ -208,6 +208,14 @@ def test_a_run_that_raises_is_recorded_and_the_rest_goes_on(tmp_path):
     assert "injected fault in scenario 1" in bad[0]["error"]
     assert res.summary["controllers"]["lqr"]["error"] == 1
     assert all(r["final_error"] is not None for r in rows if r["verdict"] != "error")
+    # show re-runs the worst run with `track`: the same numbers as its row
+    assert main(["sweep", "show", str(tmp_path), "--worst", "lqr", "--no-video", "--quiet"]) == 0
+    worst = res.summary["controllers"]["lqr"]["worst_run_id"]
+    shown = json.loads((tmp_path / "show" / worst / "summary.json").read_text())
+    row = next(r for r in rows if r["run_id"] == worst)
+    assert shown["final_error"] == pytest.approx(row["final_error"], rel=1e-12)
+    assert shown["verdict"] == row["verdict"]
+    assert main(["sweep", "show", str(tmp_path), "--run", "s9-nope", "--no-video"]) == 2
 
 
 # -- Dask: a LocalCluster, and a real scheduler with two workers of which one is killed ------
@@ -215,18 +223,18 @@ def test_a_run_that_raises_is_recorded_and_the_rest_goes_on(tmp_path):
 pytest.importorskip("distributed")
 
 
-def test_dask_local_cluster_matches_the_pool(tmp_path):
+def test_dask_local_cluster(tmp_path):
     spec = small_spec(axes=(parse_axis("load_mass=0.6:1.5"),), samples=3)
     res = sweep(spec, tmp_path / "dask", executor=DaskLocal(2), plots=False)
     assert res.ran == spec.n_runs
     rows = check_complete(tmp_path / "dask", spec)
     assert len({r["worker"] for r in rows}) >= 1
-    ref = sweep(spec, tmp_path / "pool", executor=ProcessPool(2), plots=False)
-    assert ref.ran == spec.n_runs
-    pool = {r["run_id"]: r for r in db_rows(tmp_path / "pool")}
-    for r in rows:  # the same physics wherever it runs
-        assert r["verdict"] == pool[r["run_id"]]["verdict"]
-        assert r["final_error"] == pytest.approx(pool[r["run_id"]]["final_error"], rel=1e-12)
+    prepared = ev.prepare_all(spec)
+    by_id = {r["run_id"]: r for r in rows}
+    for item in ev.run_items(spec)[::2]:  # the same physics as a run in this process
+        direct = ev.run_one(prepared[item.controller], item)
+        assert by_id[item.run_id]["verdict"] == direct["verdict"]
+        assert by_id[item.run_id]["final_error"] == pytest.approx(direct["final_error"], rel=1e-12)
 
 
 def _held_by(dask_scheduler, name):

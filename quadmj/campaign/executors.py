@@ -37,14 +37,14 @@ __all__ = ["DaskLocal", "DaskScheduler", "ProcessPool", "execute", "make_executo
 Evaluate = Callable[..., dict]
 
 
-def execute(evaluate: Evaluate, shared: Mapping[str, Any], item, options: Mapping) -> dict:
+def execute(evaluate: Evaluate, shared: Mapping[str, Any], item) -> dict:
     """Worker side: one run -> its row; an exception becomes an ``error`` row (the
     campaign goes on)."""
     from quadmj.campaign.evaluate import worker_name
 
     t0 = time.perf_counter()
     try:
-        row = dict(evaluate(shared[item.controller], item, **options))
+        row = dict(evaluate(shared[item.controller], item))
     except Exception as exc:  # a run that raises is a result, not the campaign's end
         tb = traceback.extract_tb(exc.__traceback__)
         where = f" ({tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
@@ -79,9 +79,9 @@ def _init_worker(shared: Mapping[str, Any]) -> None:
     _SHARED = shared
 
 
-def _pool_task(evaluate: Evaluate, item, options: Mapping) -> dict:
+def _pool_task(evaluate: Evaluate, item) -> dict:
     assert _SHARED is not None, "worker not initialized"
-    return execute(evaluate, _SHARED, item, options)
+    return execute(evaluate, _SHARED, item)
 
 
 class ProcessPool:
@@ -108,9 +108,7 @@ class ProcessPool:
             self.workers, mp_context=ctx, initializer=_init_worker, initargs=(shared,)
         )
 
-    def run(
-        self, evaluate: Evaluate, shared, items: Sequence, options: Mapping
-    ) -> Iterator[tuple[Any, dict]]:
+    def run(self, evaluate: Evaluate, shared, items: Sequence) -> Iterator[tuple[Any, dict]]:
         from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool
 
@@ -123,7 +121,7 @@ class ProcessPool:
             while todo or running:
                 while todo and len(running) < window:
                     item = todo.pop()
-                    running[pool.submit(_pool_task, evaluate, item, options)] = item
+                    running[pool.submit(_pool_task, evaluate, item)] = item
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
                 broken = False
                 for fut in done:
@@ -152,8 +150,8 @@ class ProcessPool:
 # -- Dask -----------------------------------------------------------------------------------
 
 
-def _dask_task(evaluate: Evaluate, shared, item, options: Mapping) -> dict:
-    return execute(evaluate, shared, item, options)
+def _dask_task(evaluate: Evaluate, shared, item) -> dict:
+    return execute(evaluate, shared, item)
 
 
 def _lost(exc) -> bool:
@@ -167,9 +165,7 @@ class _Dask:
     def _client(self):  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def run(
-        self, evaluate: Evaluate, shared, items: Sequence, options: Mapping
-    ) -> Iterator[tuple[Any, dict]]:
+    def run(self, evaluate: Evaluate, shared, items: Sequence) -> Iterator[tuple[Any, dict]]:
         from distributed import as_completed
 
         client = self._client()
@@ -182,7 +178,7 @@ class _Dask:
 
             def submit(item):
                 fut = client.submit(
-                    _dask_task, evaluate, shared_f, item, options,
+                    _dask_task, evaluate, shared_f, item,
                     key=f"quadmj-run-{item.run_id}-{os.getpid()}-{time.time_ns()}",
                     pure=False,
                 )  # fmt: skip

@@ -95,7 +95,7 @@ RESERVED = frozenset(
     """run_id scenario_id controller scenario_seed scenario verdict reasons status message
     final_error rms_error max_error tail_error settling_time_s wall_s sim_wall_s steps
     real_time_factor solve_ms_p50 solve_ms_p99 solve_ms_max qp_failures deadline_misses
-    saturation_share error worker finished_at""".split()
+    saturation_share max_limit_excess swing_max error worker finished_at""".split()
 )
 
 
@@ -255,13 +255,16 @@ def parse_axis(text: str | None = None, *, name: str | None = None, value: Any =
 @dataclasses.dataclass(frozen=True)
 class RunOptions:
     """How each run is set up (as ``quadmj track``). plant: mujoco | model; model_path:
-    MJCF of the MuJoCo plant; integral, terminal: the tracking design; horizon,
+    MJCF of the MuJoCo plant; rotor_limits: rotors in [0, F_max] (False: the report's
+    unlimited rotors); anti_windup, integral, terminal: the tracking design; horizon,
     mpc_weights: MPC; sim_duration [s] (None: the whole trajectory); tol [m] and
     tol_window [s]: the verdict (tracked when the position error stays <= tol over the
     last tol_window seconds)."""
 
     plant: str = "mujoco"
     model_path: str | None = None
+    rotor_limits: bool = True
+    anti_windup: bool = True
     integral: bool = True
     terminal: str = "dare"
     horizon: int = 20
@@ -271,6 +274,9 @@ class RunOptions:
     tol_window: float = 5.0
 
     def __post_init__(self) -> None:
+        for name in ("rotor_limits", "anti_windup", "integral"):
+            if not isinstance(getattr(self, name), bool):
+                raise InputError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.plant not in ("mujoco", "model"):
             raise InputError(f"plant must be mujoco or model, got {self.plant!r}")
         if self.terminal not in ("dare", "QT"):

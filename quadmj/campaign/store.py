@@ -14,10 +14,13 @@ runs the campaign writes; workers return rows):
   reasons                    JSON list of short strings
   status, message            the closed loop's mechanics ("ok" / "diverged")
   final_error, rms_error, max_error, tail_error   position errors [m]; tail_error: the
-                             largest over the verdict window (inf when diverged)
+                             largest over the verdict window (the verdict's window_error;
+                             inf when diverged)
   settling_time_s, steps, wall_s (the whole run), sim_wall_s (the loop), real_time_factor
   solve_ms_p50, solve_ms_p99, solve_ms_max, qp_failures, deadline_misses   (MPC)
-  saturation_share           share of steps with a saturated rotor (when reported)
+  saturation_share           share of steps with a saturated rotor
+  max_limit_excess, swing_max   how far beyond the rotor limits the controller asked [N],
+                             the load's largest swing |alpha - alpha*| [rad]
   error                      the exception message of a run that raised (else NULL)
   worker, finished_at        who ran it (host:pid), when (UTC ISO 8601)
 
@@ -69,6 +72,8 @@ RESULT_COLUMNS: tuple[tuple[str, str], ...] = (
     ("qp_failures", "INTEGER"),
     ("deadline_misses", "INTEGER"),
     ("saturation_share", "REAL"),
+    ("max_limit_excess", "REAL"),
+    ("swing_max", "REAL"),
     ("error", "TEXT"),
     ("worker", "TEXT"),
     ("finished_at", "TEXT"),

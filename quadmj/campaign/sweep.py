@@ -53,7 +53,7 @@ def sweep(
 ) -> SweepResult:
     """Run ``spec`` into ``out_dir`` (see the module docstring). ``executor``: one of
     ``quadmj.campaign.executors`` (default: a process pool over every core).
-    ``evaluate(prepared, item, *, tol, window) -> row`` replaces the run itself (default
+    ``evaluate(prepared, item) -> row`` replaces the run itself (default
     ``quadmj.campaign.evaluate.run_one``; a module-level function, for fault tests).
     ``on_row(k, row)`` is called after the k-th row of this call is committed."""
     from quadmj.campaign import evaluate as ev
@@ -74,13 +74,12 @@ def sweep(
             t0 = time.perf_counter()
             shared = ev.prepare_all(spec)
             timings["prepare"] = time.perf_counter() - t0
-            options = {"tol": spec.run.tol, "window": spec.run.tol_window}
             bar = progress_bar(progress, desc="sweep", total=len(items), unit="run")
             bar.update(len(items) - len(todo))
             counts: dict[str, int] = {}
             t0 = time.perf_counter()
             try:
-                for item, row in executor.run(evaluate, shared, todo, options):
+                for item, row in executor.run(evaluate, shared, todo):
                     row = _complete_row(item, row)
                     if store.insert(row):
                         ran += 1
