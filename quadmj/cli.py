@@ -850,7 +850,7 @@ def _cmd_sweep_show(args: argparse.Namespace) -> int:
 
     row, run = show(
         args.target[1], run_id=args.run, worst=args.worst, video=video,
-        progress=_show_progress(args),
+        plots=not args.no_plots, progress=_show_progress(args),
     )  # fmt: skip
     summary = run.summary()
     if args.json:

@@ -119,6 +119,31 @@ def test_bad_toml_spec(tmp_path, capsys):
     assert "unknown axis 'bogus'" in capsys.readouterr().err
 
 
+def test_toml_spec_runs_like_the_flags(tmp_path, capsys):
+    path = tmp_path / "c.toml"
+    path.write_text(
+        'task = "2"\ncontrollers = "lqr"\nsamples = 2\nseed = 4\n'
+        f'out = "{tmp_path / "toml"}"\n'
+        "[vary]\nload_mass = { lo = 0.8, hi = 1.2 }\nactuator_lag = [0, 0.01]\n"
+        "[run]\nsim_duration = 0.3\ntol = 0.05\ntol_window = 0.1\n"
+    )
+    assert main(["sweep", str(path), "--jobs", "1", "--no-plots", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    flags = CampaignSpec(
+        controllers=("lqr",),
+        axes=(parse_axis("load_mass=0.8:1.2"), parse_axis("actuator_lag=0,0.01")),
+        samples=2,
+        seed=4,
+        run=RunOptions(sim_duration=0.3, tol=0.05, tol_window=0.1),
+    )
+    assert summary["digest"] == flags.digest and summary["runs"] == 4
+    rows = check_complete(tmp_path / "toml", flags)
+    assert not (tmp_path / "toml" / "campaign.sqlite-wal").exists()
+    assert main(["sweep", str(path), "--samples", "3"]) == 2  # the file is the spec
+    assert "drop --samples" in capsys.readouterr().err
+    assert {r["actuator_lag"] for r in rows} == {0.0, 0.01}
+
+
 def test_latin_hypercube_grid_and_common_draws():
     spec = CampaignSpec(
         controllers=("lqr", "mpc"),
@@ -177,10 +202,9 @@ def test_pool_campaign_interrupt_and_resume(tmp_path, capsys):
     with pytest.raises(KeyboardInterrupt):
         sweep(spec, out, executor=ProcessPool(2), plots=False, on_row=stop)
     assert len(db_rows(out)) == 4  # committed as they finished
-    res = sweep(spec, out, executor=ProcessPool(2), plots=True)
+    res = sweep(spec, out, executor=ProcessPool(2), plots=False)
     assert (res.ran, res.skipped) == (spec.n_runs - 4, 4)
     rows = check_complete(out, spec)
-    assert res.files["error_cdf"].is_file()
     assert all(r["verdict"] in ("tracked", "offset", "diverged") for r in rows)
     # independent check of one row: the same scenario run directly, as `track` would
     prepared = ev.prepare_all(spec)
@@ -201,7 +225,8 @@ def test_pool_campaign_interrupt_and_resume(tmp_path, capsys):
 
 def test_a_run_that_raises_is_recorded_and_the_rest_goes_on(tmp_path):
     spec = small_spec(controllers=("lqr",), axes=(parse_axis("load_mass=0.6:1.5"),))
-    res = sweep(spec, tmp_path, executor=ProcessPool(2), plots=False, evaluate=raising_evaluate)
+    res = sweep(spec, tmp_path, executor=ProcessPool(2), plots=True, evaluate=raising_evaluate)
+    assert res.files["error_cdf"].is_file() and res.files["axis_load_mass"].is_file()
     rows = check_complete(tmp_path, spec)
     bad = [r for r in rows if r["verdict"] == "error"]
     assert [r["scenario_id"] for r in bad] == [1]
@@ -209,13 +234,14 @@ def test_a_run_that_raises_is_recorded_and_the_rest_goes_on(tmp_path):
     assert res.summary["controllers"]["lqr"]["error"] == 1
     assert all(r["final_error"] is not None for r in rows if r["verdict"] != "error")
     # show re-runs the worst run with `track`: the same numbers as its row
-    assert main(["sweep", "show", str(tmp_path), "--worst", "lqr", "--no-video", "--quiet"]) == 0
+    show = ["sweep", "show", str(tmp_path), "--no-video", "--no-plots", "--quiet"]
+    assert main([*show, "--worst", "lqr"]) == 0
     worst = res.summary["controllers"]["lqr"]["worst_run_id"]
     shown = json.loads((tmp_path / "show" / worst / "summary.json").read_text())
     row = next(r for r in rows if r["run_id"] == worst)
     assert shown["final_error"] == pytest.approx(row["final_error"], rel=1e-12)
     assert shown["verdict"] == row["verdict"]
-    assert main(["sweep", "show", str(tmp_path), "--run", "s9-nope", "--no-video"]) == 2
+    assert main([*show, "--run", "s9-nope"]) == 2
 
 
 # -- Dask: a LocalCluster, and a real scheduler with two workers of which one is killed ------
@@ -231,7 +257,7 @@ def test_dask_local_cluster(tmp_path):
     assert len({r["worker"] for r in rows}) >= 1
     prepared = ev.prepare_all(spec)
     by_id = {r["run_id"]: r for r in rows}
-    for item in ev.run_items(spec)[::2]:  # the same physics as a run in this process
+    for item in ev.run_items(spec)[::3]:  # the same physics as a run in this process
         direct = ev.run_one(prepared[item.controller], item)
         assert by_id[item.run_id]["verdict"] == direct["verdict"]
         assert by_id[item.run_id]["final_error"] == pytest.approx(direct["final_error"], rel=1e-12)

@@ -170,7 +170,11 @@ class Store:
         return None
 
     def close(self) -> None:
-        self.conn.close()
+        """Fold the WAL into campaign.sqlite (one self-contained file) and close."""
+        try:
+            self.conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        finally:
+            self.conn.close()
 
     def __enter__(self) -> Store:
         return self

@@ -137,11 +137,13 @@ def show(
     run_id: str | None = None,
     worst: str | None = None,
     video=None,
+    plots: bool = True,
     progress: bool = False,
 ):
-    """Re-run one scenario of a campaign with ``quadmj.runs.track`` (its files and, with
-    ``video``, its video in ``out_dir/show/<run_id>``). ``worst``: the worst run of that
-    controller (summary.json's ``worst_run_id``). Returns (row, TrackRun)."""
+    """Re-run one scenario of a campaign with ``quadmj.runs.track`` (its files, its plots
+    with ``plots`` and its video with ``video``, in ``out_dir/show/<run_id>``). ``worst``:
+    the worst run of that controller (summary.json's ``worst_run_id``). Returns (row,
+    TrackRun)."""
     from quadmj.campaign.evaluate import track_settings
     from quadmj.campaign.report import worst_run
     from quadmj.campaign.store import read_spec
@@ -184,6 +186,7 @@ def show(
         target,
         video=video,
         video_path=target / f"{row['run_id']}.mp4" if video is not None else None,
+        plots=plots,
         progress=progress,
     )
     return row, run
