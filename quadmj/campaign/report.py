@@ -56,8 +56,9 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 def _tail(row: dict) -> float:
+    """tail_error, inf for a diverged run (its error is unbounded) or a missing value."""
     v = row.get("tail_error")
-    return math.inf if v is None else float(v)
+    return math.inf if v is None or row["verdict"] == "diverged" else float(v)
 
 
 def worst_run(rows: Sequence[dict]) -> dict | None:
@@ -229,7 +230,7 @@ def write_plots(out: pathlib.Path, spec, rows, *, max_pairs: int = 6) -> dict[st
                     label=c)  # fmt: skip
     ax.axvline(spec.run.tol, color="k", ls=":", label=f"tol {spec.run.tol:g} m")
     ax.set_xscale("log")
-    ax.set_xlabel(f"max position error over the last {spec.run.tol_window:g} s [m]")
+    ax.set_xlabel(f"max position error over the last {spec.run.tol_window:g} s [m] (diverged: 1e3)")
     ax.set_ylabel("share of runs")
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3, which="both")

@@ -15,7 +15,7 @@ runs the campaign writes; workers return rows):
   status, message            the closed loop's mechanics ("ok" / "diverged")
   final_error, rms_error, max_error, tail_error   position errors [m]; tail_error: the
                              largest over the verdict window (the verdict's window_error;
-                             inf when diverged)
+                             for a diverged run, over the window before it was stopped)
   settling_time_s, steps, wall_s (the whole run), sim_wall_s (the loop), real_time_factor
   solve_ms_p50, solve_ms_p99, solve_ms_max, qp_failures, deadline_misses   (MPC)
   saturation_share           share of steps with a saturated rotor
