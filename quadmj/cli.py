@@ -650,7 +650,8 @@ def _build_parser() -> argparse.ArgumentParser:
 _SWEEP_SPEC_FLAGS = (
     "task", "set", "config", "controllers", "vary", "samples", "seed", "perturb", "mismatch",
     "noise", "plant", "model", "rotor_limits", "no_anti_windup", "no_integral", "terminal",
-    "horizon", "mpc_weights", "sim_duration", "tol", "tol_window",
+    "horizon", "mpc_weights", "qp", "mpc_bounds", "relinearize", "qp_budget",
+    "sim_duration", "tol", "tol_window",
 )  # fmt: skip
 
 
@@ -721,6 +722,18 @@ def _add_sweep_parser(sub) -> None:
     p.add_argument("--terminal", choices=("dare", "QT"), help="regulator terminal cost")
     p.add_argument("--horizon", type=_positive_int, help="MPC horizon (default 20)")
     p.add_argument("--mpc-weights", choices=("tracking", "report"), help="MPC weights")
+    p.add_argument("--qp", choices=("daqp", "osqp"), help="MPC QP back end (default daqp)")
+    p.add_argument("--mpc-bounds", choices=("rotor", "report"), help="MPC input bounds")
+    p.add_argument(
+        "--relinearize", action="store_true", default=None, help="MPC real-time iteration"
+    )
+    p.add_argument(
+        "--qp-budget",
+        type=_positive_float,
+        metavar="MS",
+        help="MPC wall-clock budget per QP (default: none, so that verdicts do not depend "
+        "on the machine's load)",
+    )
     p.add_argument(
         "--sim-duration", type=_positive_float, metavar="S", help="simulate the first S s"
     )
@@ -796,6 +809,10 @@ def _sweep_spec(args: argparse.Namespace):
             "terminal": args.terminal,
             "horizon": args.horizon,
             "mpc_weights": args.mpc_weights,
+            "qp": args.qp,
+            "mpc_bounds": args.mpc_bounds,
+            "relinearize": args.relinearize,
+            "qp_budget": args.qp_budget,
             "sim_duration": args.sim_duration,
             "tol": args.tol,
             "tol_window": args.tol_window,

@@ -5,12 +5,16 @@ trajectory and the tracking design: a picklable ``quadmj.runs.Prepared``, shippe
 worker once); ``run_one(prepared, item)`` runs one scenario with ``quadmj.runs.simulate``
 (a fresh plant and controller, the closed loop, ``quadmj.verdict.judge``) and returns the
 row (the columns of ``quadmj.campaign.store``). The verdict is ``track``'s: the tolerance
-and window are the spec's ``tol`` and ``tol_window``.
+and window are the spec's ``tol`` and ``tol_window``. The MPC runs without a wall-clock
+budget unless the spec sets ``qp_budget``: a budget makes a run's result depend on the
+load of the machine that ran it (a late QP is discarded), and a campaign must give the
+same rows on a laptop, a loaded pool or a cluster.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import socket
 import time
@@ -48,7 +52,14 @@ def track_settings(spec, controller: str, scenario=None):
         terminal=r.terminal,
         rotor_limits=r.rotor_limits,
         anti_windup=r.anti_windup,
-        mpc=MPCSettings(horizon=r.horizon, weights=r.mpc_weights),
+        mpc=MPCSettings(
+            horizon=r.horizon,
+            weights=r.mpc_weights,
+            qp=r.qp,
+            bounds=r.mpc_bounds,
+            relinearize=r.relinearize,
+            budget_ms=math.inf if r.qp_budget is None else r.qp_budget,
+        ),
         ics=(),
         duration=r.sim_duration,
         tol=r.tol,

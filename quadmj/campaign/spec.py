@@ -257,7 +257,11 @@ class RunOptions:
     """How each run is set up (as ``quadmj track``). plant: mujoco | model; model_path:
     MJCF of the MuJoCo plant; rotor_limits: rotors in [0, F_max] (False: the report's
     unlimited rotors); anti_windup, integral, terminal: the tracking design; horizon,
-    mpc_weights: MPC; sim_duration [s] (None: the whole trajectory); tol [m] and
+    mpc_weights, qp (daqp | osqp), mpc_bounds (rotor | report), relinearize: MPC;
+    qp_budget [ms]: the MPC's wall-clock budget per QP (None, the campaign default: no
+    budget, so that verdicts do not depend on how loaded the machine running a run is;
+    a number judges the MPC under that real-time budget, machine-dependent);
+    sim_duration [s] (None: the whole trajectory); tol [m] and
     tol_window [s]: the verdict (tracked when the position error stays <= tol over the
     last tol_window seconds)."""
 
@@ -269,12 +273,24 @@ class RunOptions:
     terminal: str = "dare"
     horizon: int = 20
     mpc_weights: str = "tracking"
+    qp: str = "daqp"
+    mpc_bounds: str = "rotor"
+    relinearize: bool = False
+    qp_budget: float | None = None
     sim_duration: float | None = None
     tol: float = 0.005
     tol_window: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("rotor_limits", "anti_windup", "integral"):
+        if self.qp not in ("daqp", "osqp"):
+            raise InputError(f"qp must be daqp or osqp, got {self.qp!r}")
+        if self.mpc_bounds not in ("rotor", "report"):
+            raise InputError(f"mpc_bounds must be rotor or report, got {self.mpc_bounds!r}")
+        if self.qp_budget is not None and not (
+            isinstance(self.qp_budget, (int, float)) and 0 < self.qp_budget < math.inf
+        ):
+            raise InputError(f"qp_budget must be a positive number of ms, got {self.qp_budget!r}")
+        for name in ("rotor_limits", "anti_windup", "integral", "relinearize"):
             if not isinstance(getattr(self, name), bool):
                 raise InputError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if self.plant not in ("mujoco", "model"):
