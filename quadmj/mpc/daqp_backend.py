@@ -125,7 +125,6 @@ class DAQPBackend:
         self._K = np.ascontiguousarray(p.design.K)
         self._bounded = np.ascontiguousarray(p.bounded)
         self._du = np.zeros((p.N, p.nu))
-        self._eb = np.zeros((p.N, p.nb))
         self._free = None
         L = self.layout
         self._sense = np.zeros(L.soft.stop, dtype=np.int32)
@@ -144,19 +143,14 @@ class DAQPBackend:
         self._cold = True
 
     def update(self, t: int, e0: np.ndarray) -> None:
-        p, N = self.problem, self.problem.N
+        p = self.problem
         self.condenser.at(t)
         self._t = t
         self._free = None
         if self._check:
-            du, e_b = self._du, self._eb
-            _lqr_plan(p.A, p.B, self._K, t, e0, self._bounded, du, e_b)
-            v = du @ p.S.T
-            if (
-                np.all(v >= p.v_lo[t : t + N])
-                and np.all(v <= p.v_hi[t : t + N])
-                and np.all(e_b >= p.dx_lo[t + 1 : t + N + 1])
-                and np.all(e_b <= p.dx_hi[t + 1 : t + N + 1])
+            du = self._du
+            if _lqr_plan(
+                p.A, p.B, self._K, t, e0, self._bounded, p.S, p.v_lo, p.v_hi, p.dx_lo, p.dx_hi, du
             ):
                 self._free = du.copy()
                 return
@@ -252,13 +246,15 @@ class DAQPBackend:
 
 
 @numba.njit(cache=True)
-def _lqr_plan(A, B, K, t, e0, bounded, du, e_b):  # pragma: no cover - compiled
-    """The LQR law rolled out from e0 at step t: du [N, nu], the bounded states of
-    e_1..e_N [N, nb] (in place)."""
+def _lqr_plan(A, B, K, t, e0, bounded, S, v_lo, v_hi, dx_lo, dx_hi, du):  # pragma: no cover
+    """The LQR law rolled out from e0 at step t into du [N, nu]; True if the plan meets
+    every bound: S du_k in [v_lo, v_hi]_{t+k}, the bounded states of e_{k+1} in
+    [dx_lo, dx_hi]_{t+k+1} (then it is the QP's solution, with zero slack)."""
     N, nu = du.shape
     ne = e0.shape[0]
     e = e0.copy()
     nxt = np.empty(ne)
+    feasible = True
     for k in range(N):
         Kk, Ak, Bk = K[t + k], A[t + k], B[t + k]
         for i in range(nu):
@@ -266,6 +262,12 @@ def _lqr_plan(A, B, K, t, e0, bounded, du, e_b):  # pragma: no cover - compiled
             for j in range(ne):
                 acc += Kk[i, j] * e[j]
             du[k, i] = acc
+        for i in range(nu):
+            v = 0.0
+            for j in range(nu):
+                v += S[i, j] * du[k, j]
+            if v < v_lo[t + k, i] or v > v_hi[t + k, i]:
+                feasible = False
         for i in range(ne):
             acc = 0.0
             for j in range(ne):
@@ -276,4 +278,7 @@ def _lqr_plan(A, B, K, t, e0, bounded, du, e_b):  # pragma: no cover - compiled
         for i in range(ne):
             e[i] = nxt[i]
         for b in range(bounded.shape[0]):
-            e_b[k, b] = e[bounded[b]]
+            x = e[bounded[b]]
+            if x < dx_lo[t + k + 1, b] or x > dx_hi[t + k + 1, b]:
+                feasible = False
+    return feasible

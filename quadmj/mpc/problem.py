@@ -80,9 +80,11 @@ class MPCProblem:
         limits as the LQR does, ``quadmj.rotors.saturate``, torque first), and the largest
         rotor (or input) bound excess before projection [N]."""
         if self.rotor_max is not None:
-            f = ROTOR_MATRIX @ u
-            excess = float(max(-f.min(), f.max() - self.rotor_max, 0.0))
-            return rotors.saturate(u, self.rotor_max), excess
+            fl, fr = 0.5 * (u[0] - u[1]), 0.5 * (u[0] + u[1])
+            excess = max(-fl, -fr, fl - self.rotor_max, fr - self.rotor_max, 0.0)
+            if excess == 0.0:  # within the limits (most steps): u as it is
+                return u, 0.0
+            return rotors.saturate(u, self.rotor_max), float(excess)
         lo, hi = np.array(self.settings.u_min), np.array(self.settings.u_max)
         excess = float(np.max(np.maximum(lo - u, u - hi), initial=0.0))
         return np.clip(u, lo, hi), excess
