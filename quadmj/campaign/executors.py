@@ -109,40 +109,48 @@ class ProcessPool:
         )
 
     def run(self, evaluate: Evaluate, shared, items: Sequence) -> Iterator[tuple[Any, dict]]:
+        """Yield (item, row) as runs finish. A worker that dies breaks the pool: a new one
+        starts, and the runs that were in flight are redone one at a time (so that a run
+        that kills its worker is found, and is reported after ``max_attempts`` deaths
+        alone, while its neighbours are redone normally)."""
         from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool
 
         todo = list(reversed(items))
+        suspects: list = []  # in flight when a worker died: rerun alone
         attempts: dict[str, int] = {}
-        window = 4 * self.workers
         pool = self._pool(shared)
         running: dict = {}
         try:
-            while todo or running:
-                while todo and len(running) < window:
-                    item = todo.pop()
+            while todo or suspects or running:
+                window = 1 if suspects else 4 * self.workers
+                while len(running) < window and (suspects or todo):
+                    item = suspects.pop() if suspects else todo.pop()
                     running[pool.submit(_pool_task, evaluate, item)] = item
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
-                broken = False
+                alone = len(running) == 1
+                broken = []
                 for fut in done:
                     item = running.pop(fut)
                     try:
-                        yield item, fut.result()
+                        row = fut.result()
                     except BrokenProcessPool:
-                        broken = True
-                        attempts[item.run_id] = attempts.get(item.run_id, 0) + 1
-                        if attempts[item.run_id] >= self.max_attempts:
-                            msg = f"worker died {attempts[item.run_id]} times on this run"
-                            yield item, error_row(msg)
-                        else:
-                            todo.append(item)
-                if broken:  # every pending future of a broken pool fails: start anew
-                    for fut, item in running.items():
-                        fut.cancel()
-                        todo.append(item)
-                    running.clear()
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    pool = self._pool(shared)
+                        broken.append(item)
+                        continue
+                    yield item, row
+                if not broken:
+                    continue
+                broken += list(running.values())  # every pending future of the pool fails
+                running.clear()
+                pool.shutdown(wait=False, cancel_futures=True)
+                pool = self._pool(shared)
+                if alone:  # it died running this run by itself: the run is the cause
+                    (item,) = broken
+                    attempts[item.run_id] = attempts.get(item.run_id, 0) + 1
+                    if attempts[item.run_id] >= self.max_attempts:
+                        yield item, error_row(f"worker died {self.max_attempts} times on this run")
+                        continue
+                suspects.extend(broken)
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
