@@ -39,6 +39,9 @@ from quadmj.twin import DEFAULT_ACTUATORS, DEFAULT_JOINTS, load_spec
 __all__ = ["AIR_DENSITY", "Mismatch", "make_variant"]
 
 AIR_DENSITY = 1.204  # kg/m^3, dry air at 20 C
+#: RK4's stability interval on the negative real axis: a first-order lag with time
+#: constant tau is integrated stably only for timestep / tau <= 2.785.
+_RK4_REAL_AXIS = 2.785
 _SCALES = ("load_mass", "link_length", "drone_mass", "drone_inertia", "rotor_arm", "rotor_max")
 
 
@@ -247,6 +250,15 @@ def make_variant(
             for geom in body.geoms:
                 geom.fluid_ellipsoid = 1.0
     if mismatch.actuator_lag > 0:
+        h = float(spec.option.timestep)
+        if spec.option.integrator == mujoco.mjtIntegrator.mjINT_RK4 and (
+            mismatch.actuator_lag < h / _RK4_REAL_AXIS
+        ):
+            raise InputError(
+                f"actuator_lag={mismatch.actuator_lag:g} s is below what RK4 at the model's "
+                f"timestep {h:g} s integrates stably ({h / _RK4_REAL_AXIS:.2g} s = timestep / "
+                f"{_RK4_REAL_AXIS}): use 0 (no lag) or at least that"
+            )
         for act in acts:
             act.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
             act.dynprm = np.r_[mismatch.actuator_lag, np.zeros(len(act.dynprm) - 1)]

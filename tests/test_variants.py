@@ -118,3 +118,17 @@ def test_mismatch_parses_the_cli_syntax():
         Mismatch.parse("load_mass")
     with pytest.raises(InputError, match="load_mass must be a number"):
         Mismatch.parse("load_mass=heavy")
+
+
+def test_a_lag_too_short_for_the_integrator_is_refused():
+    """RK4 at 5 ms integrates a first-order lag below 5 ms / 2.785 = 1.8 ms unstably (the
+    plant would diverge by itself): refused with the smallest lag it can take."""
+    import pytest
+
+    from quadmj.errors import InputError
+    from quadmj.sim import MujocoPlant
+    from quadmj.variants import Mismatch
+
+    with pytest.raises(InputError, match="actuator_lag=0.0013 s is below"):
+        MujocoPlant(dt=0.01, mismatch=Mismatch(actuator_lag=0.0013))
+    MujocoPlant(dt=0.01, mismatch=Mismatch(actuator_lag=0.002))  # stable: accepted
