@@ -7,8 +7,9 @@ Heavy modules are imported inside the commands, so ``quadmj --help`` stays fast.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-import pathlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -27,12 +28,42 @@ class _Parser(argparse.ArgumentParser):
 def _cmd_check_model(args: argparse.Namespace) -> int:
     from quadmj.checkmodel import check_model
 
-    result = check_model(args.model, samples=args.samples, seed=args.seed)
-    if args.json:
-        print(json.dumps(result.to_dict(), indent=2))
-    else:
-        print(result.format())
+    result = check_model(
+        args.model, params=_params_from_args(args), samples=args.samples, seed=args.seed
+    )
+    with _stdout_guard():
+        if args.json:
+            print(json.dumps(_jsonable(result.to_dict()), indent=2))
+        elif not args.quiet:
+            print(result.format())
     return EXIT_OK if result.passed else EXIT_FAILED
+
+
+def _params_from_args(args: argparse.Namespace):
+    """The parameters of ``--set params.NAME=VALUE`` (None: the report's Table 1)."""
+    from quadmj.errors import InputError
+    from quadmj.tasks import get_task
+
+    overrides = {}
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key.startswith("params.") or key == "params.":
+            raise InputError(f"check-model --set expects params.NAME=VALUE, got {item!r}")
+        overrides[key] = value.strip()
+    return get_task("2", overrides).params if overrides else None
+
+
+@contextlib.contextmanager
+def _stdout_guard():
+    """Printing into a closed pipe (``quadmj ... | head``) ends the output quietly."""
+    try:
+        yield
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # Python flushes stdout again at exit: point it at /dev/null so that is quiet too.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 def _task_from_args(args: argparse.Namespace):
@@ -74,10 +105,21 @@ def _print_table(rows: list[tuple[str, str]]) -> None:
 
 
 def _cmd_optimize(args: argparse.Namespace) -> int:
+    from quadmj.outputs import optimize_name
     from quadmj.runs import optimize
 
     task = _task_from_args(args)
-    run = optimize(task, args.out, plots=not args.no_plots, progress=_show_progress(args))
+    out = args.out or f"runs/{args.name or optimize_name(task)}"
+    run = optimize(
+        task, out, plots=not args.no_plots, progress=_show_progress(args), force=args.force
+    )
+    res = run.result
+    with _stdout_guard():
+        _print_optimize(args, task, run)
+    return EXIT_OK if res.converged else EXIT_FAILED
+
+
+def _print_optimize(args: argparse.Namespace, task, run) -> None:
     res = run.result
     if args.json:
         print(json.dumps(_jsonable(run.summary()), indent=2))
@@ -101,7 +143,6 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         )
         print("files:")
         _print_table([(k, str(v)) for k, v in run.files.items()])
-    return EXIT_OK if res.converged else EXIT_FAILED
 
 
 def _track_settings(args: argparse.Namespace):
@@ -117,7 +158,11 @@ def _track_settings(args: argparse.Namespace):
         seed=args.seed,
         disturbances=tuple(args.disturb or ()),
     )
-    mpc = MPCSettings(horizon=args.horizon, weights=args.mpc_weights)
+    _check_controller_options(args)
+    defaults = MPCSettings()
+    mpc = MPCSettings(
+        horizon=args.horizon or defaults.horizon, weights=args.mpc_weights or defaults.weights
+    )
     ics = () if args.no_ics else (tuple(args.ic) if args.ic else DEFAULT_ICS)
     return TrackSettings(
         controller=args.controller,
@@ -136,38 +181,65 @@ def _track_settings(args: argparse.Namespace):
     )
 
 
+_VIDEO_FLAGS = (
+    ("size", "--size"),
+    ("fps", "--fps"),
+    ("camera", "--camera"),
+    ("shadows", "--shadows"),
+    ("no_inset", "--no-inset"),
+    ("video", "--video"),
+)
+
+
 def _video_options(args: argparse.Namespace):
     if getattr(args, "no_video", False):
+        given = [flag for dest, flag in _VIDEO_FLAGS if getattr(args, dest, None)]
+        if given:
+            print(
+                f"quadmj {args.command}: warning: {', '.join(given)} ignored with --no-video",
+                file=sys.stderr,
+            )
         return None
     from quadmj.render import VideoOptions
 
-    width, height = args.size
+    width, height = args.size or (640, 480)
     return VideoOptions(
         width=width,
         height=height,
-        fps=args.fps,
-        camera=args.camera,
+        fps=args.fps or 30.0,
+        camera=args.camera or "side",
         shadows=args.shadows,
         inset=not args.no_inset,
     )
 
 
+def _check_controller_options(args: argparse.Namespace) -> None:
+    """Options of the other controller are an error, not silently ignored."""
+    from quadmj.errors import InputError
+
+    mpc_only = [
+        flag
+        for dest, flag in (("horizon", "--horizon"), ("mpc_weights", "--mpc-weights"))
+        if getattr(args, dest) is not None
+    ]
+    if args.controller != "mpc" and mpc_only:
+        raise InputError(
+            f"{', '.join(mpc_only)} applies to --controller mpc only (the controller is "
+            f"{args.controller})"
+        )
+    if args.controller != "lqr" and args.no_anti_windup:
+        raise InputError(
+            "--no-anti-windup applies to --controller lqr only (the MPC bounds its inputs "
+            "in the QP)"
+        )
+
+
 def _add_video_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--size",
-        type=_size,
-        default=(640, 480),
-        metavar="WxH",
-        help="video size, even numbers (default 640x480)",
+        "--size", type=_size, metavar="WxH", help="video size, even numbers (default 640x480)"
     )
-    p.add_argument(
-        "--fps", type=_positive_float, default=30.0, help="video frame rate (default 30)"
-    )
-    p.add_argument(
-        "--camera",
-        default="side",
-        help="camera of the model: side (fixed, default) or track (follows)",
-    )
+    p.add_argument("--fps", type=_positive_float, help="video frame rate (default 30)")
+    p.add_argument("--camera", help="camera of the model: side (fixed, default) or track (follows)")
     p.add_argument(
         "--shadows",
         action="store_true",
@@ -181,43 +253,66 @@ def _add_video_options(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
+    from quadmj.io import ensure_dir
+    from quadmj.outputs import render_video_path
     from quadmj.runs import render_files
 
     options = _video_options(args)
-    out = args.out or str(pathlib.Path(args.files[0]).with_suffix(".mp4"))
-    path = render_files(
-        args.files, out, options=options, model_path=args.model, progress=_show_progress(args)
-    )
-    if not args.quiet:
-        kind = "side-by-side video" if len(args.files) > 1 else "video"
-        print(f"{kind}: {path}")
+    path = render_video_path(args.files, out=args.out, video=args.video)
+    if path.exists() and not args.quiet:
+        print(f"quadmj render: replacing {path}", file=sys.stderr)
+    if args.out is not None:
+        ensure_dir(args.out)
+    try:
+        path = render_files(
+            args.files, path, options=options, model_path=args.model, progress=_show_progress(args)
+        )
+    except RuntimeError as exc:
+        if isinstance(exc, _render_errors()):
+            raise
+        message = " ".join(str(exc).split())
+        print(f"quadmj render: video encoding failed: {message}", file=sys.stderr)
+        return EXIT_FAILED
+    kind = "side-by-side video" if len(args.files) > 1 else "video"
+    with _stdout_guard():
+        if args.json:
+            print(json.dumps({"video": str(path), "kind": kind, "inputs": args.files}, indent=2))
+        elif not args.quiet:
+            print(f"{kind}: {path}")
     return EXIT_OK
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
+    from quadmj.outputs import track_name, track_video_path
     from quadmj.runs import RunFailed, track
 
     task = _task_from_args(args)
     settings = _track_settings(args)
-    out = args.out or f"runs/track-task{task.name}-{settings.controller}-{settings.plant}"
+    out = args.out or f"runs/{args.name or track_name(task, settings)}"
     video = _video_options(args)
     video_path = None
     if video is not None:
-        video_path = (
-            args.video or f"videos/task{task.name}_{settings.controller}_{settings.plant}.mp4"
-        )
+        video_path = args.video or track_video_path(task, settings, out=args.out, name=args.name)
     try:
         run = track(
-            task, settings, out, video=video, video_path=video_path, progress=_show_progress(args)
+            task,
+            settings,
+            out,
+            plots=not args.no_plots,
+            video=video,
+            video_path=video_path,
+            progress=_show_progress(args),
+            force=args.force,
         )
     except RunFailed as exc:
         print(f"quadmj track: {exc}", file=sys.stderr)
         return EXIT_FAILED
     summary = run.summary()
-    if args.json:
-        print(json.dumps(_jsonable(summary), indent=2))
-    elif not args.quiet:
-        _print_track_table(run, summary)
+    with _stdout_guard():
+        if args.json:
+            print(json.dumps(_jsonable(summary), indent=2))
+        elif not args.quiet:
+            _print_track_table(run, summary)
     return EXIT_OK if run.ok else EXIT_FAILED
 
 
@@ -334,9 +429,9 @@ TASK_NAMES = ("1", "2", "doubles")
 def _add_task_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--task",
-        required=True,
+        default="2",
         metavar="TASK",
-        help="task: 1 (step), 2 (smooth) or doubles (double S)",
+        help="task: 1 (step), 2 (smooth, default) or doubles (double S)",
     )
     p.add_argument(
         "--set",
@@ -368,6 +463,28 @@ def _add_task_options(p: argparse.ArgumentParser) -> None:
         choices=("report", "consistent"),
         help="velocity references: zero as in the report (default) or consistent",
     )
+
+
+def _add_output_options(p: argparse.ArgumentParser, default_out: str) -> None:
+    """The options every command that writes a run shares, with one meaning each."""
+    p.add_argument(
+        "--out", metavar="DIR", help=f"output folder (default runs/{default_out}, or runs/NAME)"
+    )
+    p.add_argument(
+        "--name", metavar="NAME", help="the run's name: runs/NAME/ (and videos/NAME.mp4)"
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="replace the files of a different run at the same place (default: refuse)",
+    )
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    _add_print_options(p)
+
+
+def _add_print_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bars, no table")
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -404,7 +521,13 @@ def _build_parser() -> argparse.ArgumentParser:
         "--samples", type=_positive_int, default=1000, help="random states for (a) (default 1000)"
     )
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="params.NAME=VALUE",
+        help="compare against changed parameters, e.g. params.m=0.05 (repeatable)",
+    )
+    _add_print_options(p)
     p.set_defaults(func=_cmd_check_model)
 
     p = sub.add_parser(
@@ -424,10 +547,7 @@ def _build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _add_task_options(p)
-    p.add_argument("--out", metavar="DIR", help="output folder (default runs/optimize-task<TASK>)")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+    _add_output_options(p, "optimize-task<TASK>[-<changed settings>]")
     p.set_defaults(func=_cmd_optimize)
 
     p = sub.add_parser(
@@ -455,11 +575,6 @@ def _build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _add_task_options(p)
-    p.set_defaults(task="2")
-    for action in p._actions:
-        if action.dest == "task":
-            action.required = False
-            action.help += " (default 2)"
     p.add_argument(
         "--controller",
         choices=("lqr", "mpc"),
@@ -510,7 +625,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--no-anti-windup",
         action="store_true",
-        help="LQR: keep integrating while a rotor is saturated",
+        help="keep integrating while a rotor is saturated (--controller lqr only)",
     )
     p.add_argument(
         "--tol",
@@ -538,13 +653,11 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--horizon",
         type=_positive_int,
-        default=20,
-        help="MPC prediction horizon in steps (default 20)",
+        help="MPC prediction horizon in steps (default 20; --controller mpc only)",
     )
     p.add_argument(
         "--mpc-weights",
         choices=("tracking", "report"),
-        default="tracking",
         help="MPC weights: the tracking LQR's with its cost-to-go (default) or the "
         "report's Q = I, R = 0.5 I, QT = 10 I",
     )
@@ -565,16 +678,11 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--video",
         metavar="FILE.mp4",
-        help="video path (default videos/task<T>_<controller>_<plant>.mp4)",
+        help="video file (default videos/task<T>_<controller>_<plant>[_<what differs>].mp4, "
+        "or OUT/<that name>.mp4 with --out)",
     )
     _add_video_options(p)
-    p.add_argument(
-        "--out",
-        metavar="DIR",
-        help="output folder (default runs/track-task<T>-<controller>-<plant>)",
-    )
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress bars, no table")
+    _add_output_options(p, "track-task<T>-<controller>-<plant>[-<what differs>]")
     p.set_defaults(func=_cmd_track)
 
     p = sub.add_parser(
@@ -590,18 +698,24 @@ def _build_parser() -> argparse.ArgumentParser:
             "examples:\n"
             "  quadmj render runs/track-task2-lqr-mujoco/closed_loop.npz\n"
             "  quadmj render runs/lqr/closed_loop.npz runs/mpc/closed_loop.npz "
-            "--out videos/lqr_vs_mpc.mp4\n"
+            "--video videos/lqr_vs_mpc.mp4\n"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("files", nargs="+", metavar="FILE.npz", help="closed_loop.npz file(s)")
     p.add_argument(
-        "--out", metavar="FILE.mp4", help="video path (default: FILE.mp4 beside the first file)"
+        "--out",
+        metavar="DIR",
+        help="output folder (default: beside the first file for one file, videos/ for several)",
+    )
+    p.add_argument(
+        "--video",
+        metavar="FILE.mp4",
+        help="video file (default <run>/closed_loop.mp4, or videos/<run1>_vs_<run2>.mp4)",
     )
     p.add_argument("--model", metavar="FILE.xml", help="film with this MJCF instead")
     _add_video_options(p)
-    p.add_argument("--quiet", action="store_true", help="no progress bar, no message")
-    p.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
+    _add_print_options(p)
     p.set_defaults(func=_cmd_render)
     return parser
 
@@ -614,6 +728,12 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
     return value
+
+
+def _render_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions of a failed video (only once quadmj.render is loaded)."""
+    render = sys.modules.get("quadmj.render")
+    return (render.RenderUnavailable,) if render is not None else ()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -630,13 +750,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         select_gl_backend()
     from quadmj.errors import InputError
 
-    if getattr(args, "out", "unset") is None and args.command == "optimize":
-        args.out = f"runs/optimize-task{args.task}"
     try:
         return args.func(args)
     except (InputError, FileNotFoundError) as exc:
         print(f"quadmj {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except _render_errors() as exc:  # no OpenGL, or the encoder failed: one line
+        print(f"quadmj {args.command}: {' '.join(str(exc).split())}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print(f"quadmj {args.command}: interrupted", file=sys.stderr)
         return 130

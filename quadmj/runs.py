@@ -102,7 +102,10 @@ class OptimizeRun:
 
     def summary(self) -> dict[str, Any]:
         res = self.result
+        from quadmj.outputs import IDENTITY_KEY, run_identity
+
         return {
+            IDENTITY_KEY: run_identity("optimize", self.task),
             "task": self.task.name,
             "reference": self.task.reference,
             "cost": res.cost,
@@ -158,8 +161,14 @@ def optimize(
     *,
     plots: bool = True,
     progress: bool = False,
+    force: bool = False,
 ) -> OptimizeRun:
-    """Solve ``task`` and write its files to ``out_dir`` (None: write nothing)."""
+    """Solve ``task`` and write its files to ``out_dir`` (None: write nothing). A folder
+    holding another run is refused (``quadmj.outputs.claim``) unless ``force``."""
+    from quadmj.outputs import claim, run_identity
+
+    if out_dir is not None:
+        claim(out_dir, run_identity("optimize", task), force=force)
     if plots and out_dir is not None:
         wanted = set(task.newton.store_iterates) if task.newton.store_iterates != "all" else None
         changes = {}
@@ -390,8 +399,11 @@ class TrackRun:
         return self.verdict.tracked
 
     def summary(self) -> dict[str, Any]:
+        from quadmj.outputs import IDENTITY_KEY, run_identity
+
         m, v, cl, st = self.metrics, self.verdict, self.closed_loop, self.settings
         out = {
+            IDENTITY_KEY: run_identity("track", self.task, st),
             "task": self.task.name,
             "controller": cl.controller,
             "plant": cl.plant,
@@ -631,15 +643,29 @@ def track(
     video=None,
     video_path: str | os.PathLike | None = None,
     progress: bool = False,
+    force: bool = False,
 ) -> TrackRun:
     """Optimize ``task``, design the tracker, run it closed loop, write the files.
 
     ``video``: a ``quadmj.render.VideoOptions`` to render the run to ``video_path``
-    (default ``out_dir/<task>_<controller>_<plant>.mp4``), or None for no video.
+    (default ``out_dir/<task>_<controller>_<plant>[_<what differs>].mp4``), or None for
+    no video. A folder or video holding another run is refused
+    (``quadmj.outputs.claim``) unless ``force``.
     """
     import time
 
+    from quadmj.outputs import claim, run_identity, track_video_path
+
     settings = settings or TrackSettings()
+    if out_dir is not None:
+        if video is not None and video_path is None:
+            video_path = track_video_path(task, settings, out=out_dir, name=None)
+        claim(
+            out_dir,
+            run_identity("track", task, settings),
+            files=(video_path,) if video is not None else (),
+            force=force,
+        )
     out = ensure_dir(out_dir) if out_dir is not None else None
     prepared = prepare(task, settings, progress=progress)
     timings = dict(prepared.timings)
@@ -674,9 +700,7 @@ def track(
         from quadmj.render import RenderUnavailable
 
         t0 = time.perf_counter()
-        path = pathlib.Path(
-            video_path or out / f"task{task.name}_{settings.controller}_{settings.plant}.mp4"
-        )
+        path = pathlib.Path(video_path)
         ensure_dir(path.parent)
         plant_model = None
         if settings.plant == "mujoco":

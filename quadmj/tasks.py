@@ -233,7 +233,7 @@ def _convert(value: Any, like: Any, key: str) -> Any:
     return value
 
 
-def _apply(obj, overrides: dict[str, Any]):
+def _apply(obj, overrides: dict[str, Any], prefix: str = ""):
     changes: dict[str, Any] = {}
     nested: dict[str, dict[str, Any]] = {}
     names = {f.name for f in dataclasses.fields(obj)}
@@ -247,7 +247,8 @@ def _apply(obj, overrides: dict[str, Any]):
             continue
         if head not in names or head == "name":
             valid = sorted(names - {"name"}) + (["armijo"] if isinstance(obj, Task) else [])
-            raise InputError(f"unknown setting {key!r}; valid: {', '.join(valid)}")
+            valid = [prefix + v for v in valid]
+            raise InputError(f"unknown setting '{prefix}{key}'; valid: {', '.join(valid)}")
         current = getattr(obj, head)
         if rest:
             if not dataclasses.is_dataclass(current):
@@ -268,5 +269,5 @@ def _apply(obj, overrides: dict[str, Any]):
         else:
             changes[head] = _convert(value, current, key)
     for head, sub in nested.items():
-        changes[head] = _apply(getattr(obj, head), sub)
+        changes[head] = _apply(getattr(obj, head), sub, f"{prefix}{head}.")
     return dataclasses.replace(obj, **changes) if changes else obj

@@ -62,7 +62,10 @@ def test_optimize_json_and_exit_code_1_when_not_converged(tmp_path, capsys):
         (["optimize", "--task", "2", "--set", "Q=1,2"], "Q must be 8 finite numbers"),
         (["optimize", "--task", "2", "--config", "/nonexistent.toml"], "config file not found"),
         (["optimize", "--task", "2", "--method", "magic"], "invalid choice"),
-        (["optimize"], "the following arguments are required: --task"),
+        (["track", "--horizon", "30"], "--horizon applies to --controller mpc only"),
+        (["track", "--controller", "mpc", "--no-anti-windup"], "applies to --controller lqr"),
+        (["optimize", "--set", "newton.foo=1"], "unknown setting 'newton.foo'"),
+        (["render", "x.npz", "--out", "v.mp4"], "--out is a folder; for a video file use --video"),
         (["frobnicate"], "invalid choice"),
     ],
 )
@@ -269,19 +272,21 @@ def test_main_job_runs_in_process_with_a_video(tmp_path, monkeypatch, capsys):
     ]
     code = main(argv)
     out = capsys.readouterr().out
-    video = tmp_path / "videos" / "task2_lqr_mujoco.mp4"
-    assert "videos/task2_lqr_mujoco.mp4" in out
+    name = "task2_lqr_mujoco_no-ics-duration3"  # the run's name carries what differs
+    video = tmp_path / "videos" / f"{name}.mp4"
+    assert f"videos/{name}.mp4" in out
     info = render.probe_video(video)
     assert (info["width"], info["height"], info["frames"]) == (160, 120, 30)
-    summary = json.loads((tmp_path / "runs/track-task2-lqr-mujoco/summary.json").read_text())
+    run_dir = tmp_path / "runs/track-task2-lqr-mujoco-no-ics-duration3"
+    summary = json.loads((run_dir / "summary.json").read_text())
     assert code == exit_code_of(summary)
-    assert summary["files"]["video"] == "videos/task2_lqr_mujoco.mp4"
+    assert summary["files"]["video"] == f"videos/{name}.mp4"
     # the render command films the saved run again, and two runs side by side
-    npz = tmp_path / "runs/track-task2-lqr-mujoco/closed_loop.npz"
+    npz = run_dir / "closed_loop.npz"
     again = tmp_path / "again.mp4"
     assert (
         main(
-            ["render", str(npz), "--out", str(again), "--size", "160x120", "--fps", "10", "--quiet"]
+            ["render", str(npz), "--video", str(again), "--size", "160x120", "--fps", "10", "--quiet"]
         )
         == 0
     )
@@ -293,7 +298,7 @@ def test_main_job_runs_in_process_with_a_video(tmp_path, monkeypatch, capsys):
                 "render",
                 str(npz),
                 str(npz),
-                "--out",
+                "--video",
                 str(both),
                 "--size",
                 "160x120",

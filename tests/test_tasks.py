@@ -55,7 +55,7 @@ def test_overrides_from_strings_and_values():
         ({"params.M": 0}, "Params.M must be positive"),
         ({"newton": 1}, "group of settings"),
         ({"R": "1,0"}, "R must be > 0"),
-        ({"newton.bogus": 1}, "unknown setting 'bogus'"),
+        ({"newton.bogus": 1}, "unknown setting 'newton.bogus'"),
         ({"armijo": "lazy"}, "armijo must be"),
     ],
 )
