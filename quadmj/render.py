@@ -226,6 +226,13 @@ def _probe_gl() -> tuple[bool, str]:
     try:
         import mujoco
 
+        if backend == "osmesa":
+            # A GLContext whose creation fails reports a second error from its __del__;
+            # PyOpenGL's own check (imported by mujoco for osmesa) avoids creating one.
+            from OpenGL import osmesa
+
+            if not bool(osmesa.OSMesaCreateContextExt):
+                raise RuntimeError("libOSMesa not found (install it, or use MUJOCO_GL=egl)")
         m = mujoco.MjModel.from_xml_string(
             "<mujoco><worldbody><geom size='1'/></worldbody></mujoco>"
         )

@@ -286,7 +286,17 @@ def test_main_job_runs_in_process_with_a_video(tmp_path, monkeypatch, capsys):
     again = tmp_path / "again.mp4"
     assert (
         main(
-            ["render", str(npz), "--video", str(again), "--size", "160x120", "--fps", "10", "--quiet"]
+            [
+                "render",
+                str(npz),
+                "--video",
+                str(again),
+                "--size",
+                "160x120",
+                "--fps",
+                "10",
+                "--quiet",
+            ]
         )
         == 0
     )
