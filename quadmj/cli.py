@@ -282,6 +282,17 @@ def _cmd_render(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from quadmj.viewer import NoDisplay, view
+
+    try:
+        view(args.file, speed=args.speed, loop=args.loop, model_path=args.model)
+    except NoDisplay as exc:
+        print(f"quadmj view: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    return EXIT_OK
+
+
 def _cmd_track(args: argparse.Namespace) -> int:
     from quadmj.outputs import track_name, track_video_path
     from quadmj.runs import RunFailed, track
@@ -717,6 +728,26 @@ def _build_parser() -> argparse.ArgumentParser:
     _add_video_options(p)
     _add_print_options(p)
     p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser(
+        "view",
+        help="replay a saved run in MuJoCo's interactive viewer (needs a display)",
+        description=(
+            "Replay closed_loop.npz (quadmj track) or trajectory.npz (quadmj optimize) in "
+            "MuJoCo's interactive viewer, time-synchronized, in the model the run was "
+            "simulated in, with the desired (blue) and optimal (green) drone paths. Space "
+            "pauses and resumes. Without a display it says so (exit code 2)."
+        ),
+        epilog="examples:\n  quadmj view runs/track-task2-lqr-mujoco/closed_loop.npz --speed 2\n",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("file", metavar="FILE.npz", help="closed_loop.npz or trajectory.npz")
+    p.add_argument(
+        "--speed", type=_positive_float, default=1.0, help="run seconds per second (default 1)"
+    )
+    p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--model", metavar="FILE.xml", help="show with this MJCF instead")
+    p.set_defaults(func=_cmd_view)
     return parser
 
 
