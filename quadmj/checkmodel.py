@@ -64,6 +64,8 @@ class ModelCheck:
     rollout_table: tuple[dict, ...]
     rotor_range: tuple[tuple[float, float], ...] = ()
     rotor_max_expected: float | None = None
+    #: When (a) fails: which parameter most likely differs (``quadmj.identify``), as a dict.
+    parameter_fit: dict | None = None
 
     @property
     def rotor_passed(self) -> bool:
@@ -124,6 +126,8 @@ class ModelCheck:
             f"rotor thrust limits: {limits or 'none'}   expected {expected}  "
             f"{ok[self.rotor_passed]}"
         )
+        if self.parameter_fit is not None:
+            lines.append(f"likely difference: {self.parameter_fit['message']}")
         if not self.rollout_table:
             lines += ["", f"twin agrees with the analytic model: {'yes' if self.passed else 'NO'}"]
             return "\n".join(lines)
@@ -272,6 +276,11 @@ def _check(
         a_mj[i] = tmap.accelerations(data)
     abs_err = np.max(np.abs(a_mj - f), axis=1)
     rel_err = abs_err / np.maximum(np.max(np.abs(f), axis=1), 1.0)
+    parameter_fit = None
+    if np.max(rel_err) > accel_tol:
+        from quadmj.identify import fit_parameters
+
+        parameter_fit = fit_parameters(X, U, a_mj, params=params, explained_tol=accel_tol).to_dict()
 
     # (b) linearizations at a few states, three step sizes
     Xl, Ul = _random_samples(rng, 8)
@@ -347,4 +356,5 @@ def _check(
         rollout_table=tuple(table),
         rotor_range=tuple((float(lo), float(hi)) for lo, hi in tmap.thrust_range),
         rotor_max_expected=params.rotor_max if expect_limits else None,
+        parameter_fit=parameter_fit,
     )
