@@ -78,7 +78,8 @@ def test_readme_track_examples_do_not_collide():
 
     parser = _build_parser()
     places = []
-    for line in re.findall(r"^quadmj (track [^#\n]*)", README, re.M):
+    text = re.sub(r"\\\n\s*", " ", README)  # join continued lines
+    for line in re.findall(r"^quadmj (track [^#\n]*)", text, re.M):
         argv = line.split()
         if "[" in line:  # the synopsis
             continue
