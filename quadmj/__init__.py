@@ -25,6 +25,7 @@ _EXPORTS = {
     "Mismatch": "quadmj.variants",
     "make_variant": "quadmj.variants",
     "check_model": "quadmj.checkmodel",
+    "show": "quadmj.notebook",
 }
 
 __all__ = ["__version__", *sorted(_EXPORTS)]

@@ -1,0 +1,113 @@
+"""quadmj.show: the README's notebook snippet in a fresh process (mujoco imported first,
+no MUJOCO_GL, no display), decoded frames with the desired and optimal paths."""
+
+from __future__ import annotations
+
+import base64
+import os
+import pathlib
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+README = (ROOT / "README.md").read_text()
+
+# the video's colours (quadmj.render): reference magenta, optimal bluish green
+REF_RGB, OPT_RGB = (204, 46, 133), (0, 158, 115)
+
+RUNNER = r"""
+import ast, sys
+src = open(sys.argv[1]).read()
+tree = ast.parse(src)
+last = tree.body.pop()  # the cell's last expression is what Jupyter displays
+ns = {}
+exec(compile(tree, "README.md", "exec"), ns)
+value = eval(compile(ast.Expression(last.value), "README.md", "eval"), ns)
+print("MUJOCO_GL", __import__("os").environ.get("MUJOCO_GL"))
+print(value._repr_html_())
+"""
+
+
+def _gl_or_skip():
+    from quadmj import render
+
+    ok, reason = render.gl_available()
+    if not ok:
+        pytest.skip(reason)
+
+
+def _last_frame(mp4: pathlib.Path) -> np.ndarray:
+    import imageio_ffmpeg
+
+    gen = imageio_ffmpeg.read_frames(str(mp4))
+    meta = next(gen)
+    w, h = meta["size"]
+    last = None
+    for frame in gen:
+        last = frame
+    return np.frombuffer(last, np.uint8).reshape(h, w, 3)
+
+
+def _pixels_near(frame: np.ndarray, rgb, tol: int = 40) -> int:
+    return int(np.sum(np.all(np.abs(frame.astype(int) - rgb) <= tol, axis=2)))
+
+
+def test_readme_notebook_snippet_runs_in_any_import_order(tmp_path):
+    _gl_or_skip()
+    snippet = re.search(r"### In Jupyter\n.*?```python\n(.+?)\n```", README, re.S).group(1)
+    assert snippet.splitlines()[0].startswith("import mujoco")  # mujoco first: the hard case
+    (tmp_path / "cell.py").write_text(snippet)
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    proc = subprocess.run(
+        [sys.executable, "-c", RUNNER, str(tmp_path / "cell.py")],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and "GLFWError" not in proc.stderr
+    assert "MUJOCO_GL None" in proc.stdout  # mujoco was imported with its default
+    data = re.search(r"base64,([A-Za-z0-9+/=]+)", proc.stdout).group(1)
+    mp4 = tmp_path / "shown.mp4"
+    mp4.write_bytes(base64.b64decode(data))
+    frame = _last_frame(mp4)
+    assert frame.shape == (480, 640, 3)
+    assert _pixels_near(frame, REF_RGB) > 200  # the desired path (and its legend entry)
+    assert _pixels_near(frame, OPT_RGB) > 200  # the optimal path
+
+
+def test_show_in_process_and_without_ipython(tmp_path, monkeypatch):
+    _gl_or_skip()
+    import quadmj
+    from quadmj.notebook import InlineVideo
+    from quadmj.render import VideoOptions
+
+    t = np.arange(0.0, 1.0 + 1e-9, 0.01)
+    x = np.zeros((t.size, 8))
+    x[:, 0], x[:, 1] = t, 0.5 * t
+    np.savez(tmp_path / "closed_loop.npz", t=t, x=x)  # no reference, no optimum
+    small = VideoOptions(width=160, height=120, fps=10)
+    shown = quadmj.show(tmp_path, options=small, video=tmp_path / "plain.mp4")
+    assert "base64," in shown._repr_html_()
+    frame = _last_frame(tmp_path / "plain.mp4")
+    assert frame.shape == (120, 160, 3) and _pixels_near(frame, REF_RGB) == 0
+    monkeypatch.setitem(sys.modules, "IPython.display", None)  # IPython not installed
+    fallback = quadmj.show(tmp_path / "closed_loop.npz", options=small)
+    assert isinstance(fallback, InlineVideo)
+    assert fallback._repr_html_().startswith("<video") and fallback.path.is_file()
+
+
+def test_show_rejects_what_is_not_a_run(tmp_path):
+    import quadmj
+    from quadmj.errors import InputError
+
+    with pytest.raises(InputError, match="holds no closed_loop.npz"):
+        quadmj.show(tmp_path)
+    with pytest.raises(InputError, match="show expects a TrackRun"):
+        quadmj.show(42)
