@@ -178,16 +178,20 @@ def claim(
     files: tuple = (),
     force: bool = False,
     hint: str = "choose another --out or --name",
+    legacy: Mapping[str, Any] | None = None,
 ) -> pathlib.Path:
     """Check that ``out_dir`` may receive the run ``identity``: it does not exist, is
     empty, or holds this same run (its summary.json records ``identity``); and that each
     path of ``files`` outside it (e.g. the video) does not exist or was written by this
     same run. Else an ``InputError`` saying how to keep both runs (or ``force=True`` to
-    replace them). Creates nothing."""
+    replace them). ``legacy``: summary.json entries that identify the same run in a folder
+    written before run identities existed. Creates nothing."""
     out = pathlib.Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out must be a folder, but {out} is a file")
-    recorded, own = _recorded(out)
+    recorded, own, summary = _recorded(out)
+    if recorded is None and legacy and summary is not None and _matches(summary, legacy):
+        recorded = identity  # the same run, written by an earlier quadmj
     if not force and out.is_dir() and any(out.iterdir()) and recorded != identity:
         what = "a different run" if recorded else "files of another run (or an older quadmj)"
         raise InputError(f"{out} holds {what}; {hint}, or pass --force to replace it")
@@ -199,13 +203,20 @@ def claim(
     return out
 
 
-def _recorded(out: pathlib.Path) -> tuple[str | None, set[str]]:
-    """The identity and the file paths recorded in ``out/summary.json``."""
+def _recorded(out: pathlib.Path) -> tuple[str | None, set[str], dict | None]:
+    """The identity, the file paths and the whole of ``out/summary.json``."""
     try:
         data = json.loads((out / "summary.json").read_text())
-        return data.get(IDENTITY_KEY), set(map(str, data.get("files", {}).values()))
+        return data.get(IDENTITY_KEY), set(map(str, data.get("files", {}).values())), data
     except (OSError, ValueError, AttributeError):
-        return None, set()
+        return None, set(), None
+
+
+def _matches(summary: dict, entries: Mapping[str, Any]) -> bool:
+    from quadmj.io import to_jsonable
+
+    wanted = json.loads(json.dumps(to_jsonable(dict(entries))))
+    return all(summary.get(k) == v for k, v in wanted.items())
 
 
 def _same(path: pathlib.Path, paths: set[str]) -> bool:

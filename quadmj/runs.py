@@ -168,7 +168,12 @@ def optimize(
     from quadmj.outputs import claim, run_identity
 
     if out_dir is not None:
-        claim(out_dir, run_identity("optimize", task), force=force)
+        claim(
+            out_dir,
+            run_identity("optimize", task),
+            force=force,
+            legacy={"settings": task.to_dict()},
+        )
     if plots and out_dir is not None:
         wanted = set(task.newton.store_iterates) if task.newton.store_iterates != "all" else None
         changes = {}
@@ -665,6 +670,7 @@ def track(
             run_identity("track", task, settings),
             files=(video_path,) if video is not None else (),
             force=force,
+            legacy=_legacy_identity(task, settings),
         )
     out = ensure_dir(out_dir) if out_dir is not None else None
     prepared = prepare(task, settings, progress=progress)
@@ -727,6 +733,20 @@ def track(
         summary["video_error"] = video_error
     save_json(files["summary"], summary)
     return run_
+
+
+def _legacy_identity(task: Task, settings: TrackSettings) -> dict[str, Any]:
+    """summary.json entries of the same run as written before run identities existed."""
+    sc = settings.scenario
+    return {
+        "task": task.name,
+        "controller": settings.controller,
+        "plant": settings.plant,
+        "perturbation": dict(sc.perturb),
+        "mismatch": dataclasses.asdict(sc.mismatch),
+        "model_path": str(settings.model_path or ""),
+        "design_params": task.params.to_dict(),
+    }
 
 
 def closed_loop_arrays(run: TrackRun) -> dict[str, np.ndarray]:

@@ -150,3 +150,25 @@ def test_track_default_folders(tmp_path, monkeypatch, extra, expected):
     main([*argv, "--no-plots", *extra])
     summary = json.loads((tmp_path / expected / "summary.json").read_text())
     assert summary["run_id"] and not list((tmp_path / expected).glob("*.png"))
+
+
+def test_a_folder_of_an_earlier_quadmj_is_matched_by_its_summary(tmp_path):
+    """Before run identities, summary.json had no run_id: the same run is recognised by
+    its recorded task, controller, plant, scenario and parameters; another one is not."""
+    from quadmj.errors import InputError
+    from quadmj.outputs import claim, run_identity
+    from quadmj.runs import _legacy_identity
+
+    task, st = get_task("2"), TrackSettings()
+    old = tmp_path / "run"
+    old.mkdir()
+    summary = json.loads(json.dumps(_legacy_identity(task, st)))
+    summary["files"] = {"video": str(tmp_path / "v.mp4")}
+    (old / "summary.json").write_text(json.dumps(summary))
+    (tmp_path / "v.mp4").write_bytes(b"old video")
+    ident = run_identity("track", task, st)
+    legacy = _legacy_identity(task, st)
+    assert claim(old, ident, files=(tmp_path / "v.mp4",), legacy=legacy) == old
+    other = _settings(mismatch=Mismatch(load_mass=1.3))
+    with pytest.raises(InputError, match="older quadmj"):
+        claim(old, run_identity("track", task, other), legacy=_legacy_identity(task, other))
