@@ -827,7 +827,7 @@ def read_run(path, *, model_path=None) -> dict[str, Any]:
     """A saved run (``closed_loop.npz`` of track, or ``trajectory.npz`` of optimize) with
     the MuJoCo model it was simulated in (its recorded MJCF and mismatch, or
     ``model_path``): a dict of ``x`` [N+1, 8], ``t`` [N+1] s, ``x_ref``, ``x_opt`` (None
-    when absent), ``labels`` and ``model`` (an MjModel)."""
+    when absent) and ``model`` (an MjModel)."""
     from quadmj.errors import InputError
     from quadmj.twin import load_model
     from quadmj.variants import Mismatch, make_variant
@@ -852,23 +852,11 @@ def read_run(path, *, model_path=None) -> dict[str, Any]:
     recorded = str(data["model_path"]) if "model_path" in data else ""
     mpath = model_path or (recorded or None)
     model = make_variant(mm, path=mpath) if not mm.is_nominal else load_model(mpath)
-    if "controller" in data:
-        labels = _labels(str(data["controller"]), str(data.get("plant", "mujoco")))
-        if not mm.is_nominal:
-            labels["mismatch"] = mm.describe()
-        if "verdict" in data:
-            labels["verdict"] = str(data["verdict"])
-    elif "cost" in data:  # optimize's trajectory.npz: the optimum on the design model
-        labels = {"controller": f"optimal trajectory (J* = {float(data['cost']):.6g})",
-                  "plant": "Euler model"}  # fmt: skip
-    else:
-        labels = {"controller": "saved run", "plant": "MuJoCo"}
     return {
         "x": data["x"],
         "t": data["t"],
         "x_ref": data.get("x_ref"),
         "x_opt": data.get("x_opt"),
-        "labels": labels,
         "model": model,
     }
 
@@ -879,8 +867,44 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
     panel uses the model its run was simulated in (the recorded MJCF and mismatch), unless
     ``model_path`` is given."""
     from quadmj import render
+    from quadmj.errors import InputError
+    from quadmj.twin import load_model
+    from quadmj.variants import Mismatch, make_variant
 
-    runs = [read_run(p, model_path=model_path) for p in paths]
+    runs = []
+    for p in paths:
+        p = pathlib.Path(p)
+        if not p.is_file():
+            raise InputError(f"closed-loop file not found: {p}")
+        try:
+            with np.load(p) as z:
+                data = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as exc:
+            raise InputError(f"cannot read {p} as a .npz file: {exc}") from None
+        missing = [k for k in ("t", "x") if k not in data]
+        if missing:
+            raise InputError(
+                f"{p} has no {', '.join(missing)} array (expected the "
+                "closed_loop.npz written by quadmj track)"
+            )
+        mm = Mismatch()
+        if "mismatch" in data:
+            mm = Mismatch(**json.loads(str(data["mismatch"])))
+        recorded = str(data["model_path"]) if "model_path" in data else ""
+        mpath = model_path or (recorded or None)
+        model = make_variant(mm, path=mpath) if not mm.is_nominal else load_model(mpath)
+        controller = str(data.get("controller", "")) or "closed loop"
+        plant = str(data.get("plant", "")) or "mujoco"
+        runs.append(
+            {
+                "x": data["x"],
+                "t": data["t"],
+                "x_ref": data.get("x_ref"),
+                "x_opt": data.get("x_opt"),
+                "labels": _labels(controller, plant),
+                "model": model,
+            }
+        )
     bar = progress_bar(progress, desc="render video", unit="frame")
     tick = bar_callback(bar)
 
