@@ -10,6 +10,7 @@ import argparse
 import contextlib
 import json
 import os
+import pathlib
 import sys
 from collections.abc import Sequence
 
@@ -253,6 +254,7 @@ def _add_video_options(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
+    from quadmj.errors import InputError
     from quadmj.io import ensure_dir
     from quadmj.outputs import render_video_path
     from quadmj.runs import render_files
@@ -261,8 +263,10 @@ def _cmd_render(args: argparse.Namespace) -> int:
     path = render_video_path(args.files, out=args.out, video=args.video)
     if path.exists() and not args.quiet:
         print(f"quadmj render: replacing {path}", file=sys.stderr)
-    if args.out is not None:
-        ensure_dir(args.out)
+    missing = [f for f in args.files if not pathlib.Path(f).is_file()]
+    if missing:  # checked before any folder is made
+        raise InputError(f"closed-loop file not found: {missing[0]}")
+    ensure_dir(path.parent)  # runs/X/, videos/ or the folder of --video
     try:
         path = render_files(
             args.files, path, options=options, model_path=args.model, progress=_show_progress(args)

@@ -109,7 +109,7 @@ def test_more_bad_usage(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_render_json(tmp_path, capsys):
+def test_render_json(tmp_path, capsys, monkeypatch):
     from quadmj import render
 
     ok, reason = render.gl_available()
@@ -122,3 +122,12 @@ def test_render_json(tmp_path, capsys):
     info = json.loads(capsys.readouterr().out)
     assert info["video"] == str(tmp_path / "v" / "good.mp4")
     assert render.probe_video(info["video"])["width"] == 64
+    # several files: videos/<folder1>_vs_<folder2>.mp4, the folder made
+    monkeypatch.chdir(tmp_path)
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        np.savez(tmp_path / name / "closed_loop.npz", t=np.arange(3) * 0.1, x=np.zeros((3, 8)))
+    argv = ["render", "a/closed_loop.npz", "b/closed_loop.npz", "--size", "64x48", "--json"]
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["video"] == "videos/a_vs_b.mp4"
+    assert render.probe_video(tmp_path / "videos/a_vs_b.mp4")["width"] == 128
