@@ -441,12 +441,15 @@ def _jsonable(data):
 TASK_NAMES = ("1", "2", "doubles")
 
 
-def _add_task_options(p: argparse.ArgumentParser) -> None:
+def _add_task_options(p: argparse.ArgumentParser, *, default_task: str | None = None) -> None:
+    """--task (required unless ``default_task``) and the task-setting options."""
     p.add_argument(
         "--task",
-        default="2",
+        required=default_task is None,
+        default=default_task,
         metavar="TASK",
-        help="task: 1 (step), 2 (smooth, default) or doubles (double S)",
+        help="task: 1 (step), 2 (smooth) or doubles (double S)"
+        + (f" (default {default_task})" if default_task else ""),
     )
     p.add_argument(
         "--set",
@@ -561,7 +564,7 @@ def _build_parser() -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    _add_task_options(p)
+    _add_task_options(p, default_task="2")
     _add_output_options(p, "optimize-task<TASK>[-<changed settings>]")
     p.set_defaults(func=_cmd_optimize)
 
@@ -589,7 +592,7 @@ def _build_parser() -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    _add_task_options(p)
+    _add_task_options(p, default_task="2")
     p.add_argument(
         "--controller",
         choices=("lqr", "mpc"),
