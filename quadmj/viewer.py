@@ -181,7 +181,11 @@ def view(
         if keycode == KEY_SPACE:
             playback.toggle(time.monotonic())
 
-    with launch(model, data, key_callback=on_key) as viewer:
+    try:
+        handle = launch(model, data, key_callback=on_key)
+    except RuntimeError as exc:  # e.g. macOS without mjpython, or GLFW without a screen
+        raise NoDisplay(f"the viewer could not start: {' '.join(str(exc).split())}") from None
+    with handle as viewer:
         with viewer.lock():
             viewer.user_scn.ngeom = 0
             for points, rgba in paths:

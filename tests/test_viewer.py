@@ -120,3 +120,16 @@ def test_view_without_display_is_one_line(tmp_path, monkeypatch, capsys):
     err = capsys.readouterr().err
     assert err.startswith("quadmj view: the viewer needs a display") and err.count("\n") == 1
     assert main(["view", str(tmp_path / "missing.npz")]) == 2
+
+
+def test_a_viewer_that_cannot_start_is_one_line(tmp_path, capsys, monkeypatch):
+    import quadmj.viewer as qv
+
+    np.savez(tmp_path / "run.npz", t=np.arange(3) * 0.1, x=np.zeros((3, 8)))
+
+    def refuse(*args, **kwargs):
+        raise RuntimeError("`launch_passive` requires that the Python script be run under\n"
+                           "`mjpython` on macOS")  # fmt: skip
+
+    with pytest.raises(qv.NoDisplay, match="the viewer could not start: .*mjpython"):
+        view(tmp_path / "run.npz", launch=refuse)
