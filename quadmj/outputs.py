@@ -1,7 +1,7 @@
 """Where a run's files go, so that runs do not overwrite each other.
 
 A run's *name* carries what makes it different from the default run of its command
-(``run_name``): the controller and plant, a plant mismatch, a non-default perturbation,
+(``track_name``, ``optimize_name``): the controller and plant, a plant mismatch, a non-default perturbation,
 disturbances, noise, a user MJCF, switched-off features and changed task settings, e.g.
 ``track-task2-mpc-mujoco-actuator_lag0.02``. Its *identity* (``run_identity``) is a short
 hash of every setting that shapes its results; ``summary.json`` records it, and ``claim``
@@ -25,8 +25,10 @@ import numpy as np
 from quadmj.errors import InputError
 
 __all__ = [
+    "IDENTITY_KEY",
     "claim",
     "optimize_name",
+    "render_video_path",
     "run_identity",
     "settings_suffix",
     "track_name",
@@ -48,7 +50,7 @@ def _num(value: Any) -> str:
 
 
 def _slug(text: str) -> str:
-    """Lower-case letters, digits, '.', '_' and '-' only."""
+    """Letters, digits, '.', '_' and '-' only (safe in any file system and shell)."""
     text = re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-")
     return re.sub(r"-{2,}", "-", text)
 
@@ -129,8 +131,12 @@ def _scenario_parts(settings) -> list[str]:
             parts.append(f"h{st.mpc.horizon}")
         if st.mpc.weights != default.mpc.weights:
             parts.append(f"{st.mpc.weights}-weights")
+    if st.Qi is not None:
+        parts.append(f"Qi{_num(tuple(st.Qi))}")
     if st.duration is not None:
         parts.append(f"{st.duration:g}s")
+    if (st.tol, st.tol_window) != (default.tol, default.tol_window):
+        parts.append(f"tol{st.tol:g}-over{st.tol_window:g}s")
     if tuple(st.ics) != tuple(TrackSettings(ics=DEFAULT_ICS).ics):
         parts.append("ics-" + _hash([dict(ic) for ic in st.ics], 6) if st.ics else "no-ics")
     return parts
