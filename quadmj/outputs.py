@@ -1,8 +1,9 @@
 """Where a run's files go, so that runs do not overwrite each other.
 
-A run's *name* carries what makes it different from the default run of its command
-(``track_name``, ``optimize_name``): the controller and plant, a plant mismatch, a non-default perturbation,
-disturbances, noise, a user MJCF, switched-off features and changed task settings, e.g.
+A run's *name* (``track_name``, ``optimize_name``) carries what makes it different from
+the default run of its command: the controller and plant, a plant mismatch, a non-default
+perturbation, disturbances, noise, a user MJCF, switched-off features, the verdict's
+tolerance and changed task settings, e.g.
 ``track-task2-mpc-mujoco-actuator_lag0.02``. Its *identity* (``run_identity``) is a short
 hash of every setting that shapes its results; ``summary.json`` records it, and ``claim``
 refuses a folder that holds a run of another identity (the same command run twice may
