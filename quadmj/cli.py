@@ -160,10 +160,8 @@ def _track_settings(args: argparse.Namespace):
         disturbances=tuple(args.disturb or ()),
     )
     _check_controller_options(args)
-    defaults = MPCSettings()
-    mpc = MPCSettings(
-        horizon=args.horizon or defaults.horizon, weights=args.mpc_weights or defaults.weights
-    )
+    given = {name: getattr(args, dest) for name, dest, _ in _MPC_OPTIONS if _given(args, dest)}
+    mpc = MPCSettings(**given)
     ics = () if args.no_ics else (tuple(args.ic) if args.ic else DEFAULT_ICS)
     return TrackSettings(
         controller=args.controller,
@@ -214,18 +212,32 @@ def _video_options(args: argparse.Namespace):
     )
 
 
+#: The MPC's own options: MPCSettings field, argparse dest, flag (default None or False:
+#: given only when set, so that they can be refused with another controller).
+_MPC_OPTIONS = (
+    ("horizon", "horizon", "--horizon"),
+    ("weights", "mpc_weights", "--mpc-weights"),
+    ("qp", "qp", "--qp"),
+    ("bounds", "mpc_bounds", "--mpc-bounds"),
+    ("budget_ms", "qp_budget", "--qp-budget"),
+    ("relinearize", "relinearize", "--relinearize"),
+)
+
+
+def _given(args: argparse.Namespace, dest: str) -> bool:
+    value = getattr(args, dest)
+    return value is not None and value is not False
+
+
 def _check_controller_options(args: argparse.Namespace) -> None:
     """Options of the other controller are an error, not silently ignored."""
     from quadmj.errors import InputError
 
-    mpc_only = [
-        flag
-        for dest, flag in (("horizon", "--horizon"), ("mpc_weights", "--mpc-weights"))
-        if getattr(args, dest) is not None
-    ]
+    mpc_only = [flag for _, dest, flag in _MPC_OPTIONS if _given(args, dest)]
     if args.controller != "mpc" and mpc_only:
+        verb = "applies" if len(mpc_only) == 1 else "apply"
         raise InputError(
-            f"{', '.join(mpc_only)} applies to --controller mpc only (the controller is "
+            f"{', '.join(mpc_only)} {verb} to --controller mpc only (the controller is "
             f"{args.controller})"
         )
     if args.controller != "lqr" and args.no_anti_windup:
@@ -369,12 +381,15 @@ def _print_track_table(run, summary: dict) -> None:
         ),
     ]
     if "solve_time_ms" in m:
-        s_ = m["solve_time_ms"]
+        s_ = m.get("qp_time_ms", m["solve_time_ms"])  # update + solve on the wall clock
         rows.append(
             (
-                "MPC solve",
-                f"p50 {s_['p50']:.3f} ms, p99 {s_['p99']:.3f} ms, max {s_['max']:.2f} ms; "
-                f"{v.qp_failures} failed QPs, {v.deadline_misses} deadline misses",
+                f"MPC QP ({run.settings.mpc.qp})",
+                f"p50 {s_['p50']:.3f} ms, p99 {s_['p99']:.3f} ms, max {s_['max']:.2f} ms "
+                f"(update + solve; the solver's own p50 {m['solve_time_ms']['p50']:.3f} ms); "
+                f"{v.qp_failures} failed QPs, {m.get('budget_overruns', 0)} over the "
+                f"{m.get('budget_ms', float('nan')):g} ms budget, "
+                f"{v.deadline_misses} deadline misses",
             )
         )
     opt_limits = summary["optimum_rotor_limits"]
@@ -678,6 +693,32 @@ def _build_parser() -> argparse.ArgumentParser:
         choices=("tracking", "report"),
         help="MPC weights: the tracking LQR's with its cost-to-go (default) or the "
         "report's Q = I, R = 0.5 I, QT = 10 I",
+    )
+    p.add_argument(
+        "--qp",
+        choices=("daqp", "osqp"),
+        help="MPC QP back end: DAQP on the QP condensed to the inputs (default) or OSQP "
+        "on the sparse QP",
+    )
+    p.add_argument(
+        "--mpc-bounds",
+        choices=("rotor", "report"),
+        help="MPC input bounds: each rotor in [0, F_max] (default) or the report's "
+        "|Fs| <= 10, |Fd| <= 0.5",
+    )
+    p.add_argument(
+        "--relinearize",
+        action="store_true",
+        help="MPC (DAQP): linearize about the previous predicted trajectory at every step "
+        "(real-time iteration) instead of the optimal one",
+    )
+    p.add_argument(
+        "--qp-budget",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="MPC time budget per QP in ms (default half the control period); a QP over "
+        "it is not used (the previous plan, shifted)",
     )
     p.add_argument(
         "--ic",

@@ -132,6 +132,12 @@ def _scenario_parts(settings) -> list[str]:
             parts.append(f"h{st.mpc.horizon}")
         if st.mpc.weights != default.mpc.weights:
             parts.append(f"{st.mpc.weights}-weights")
+        for name, text in (("qp", "{}"), ("bounds", "{}-bounds"), ("budget_ms", "budget{:g}ms")):
+            value = getattr(st.mpc, name, None)
+            if value is not None and value != getattr(default.mpc, name, None):
+                parts.append(text.format(value))
+        if getattr(st.mpc, "relinearize", False):
+            parts.append("rti")
     if st.Qi is not None:
         parts.append(f"Qi{_num(tuple(st.Qi))}")
     if st.duration is not None:
