@@ -99,6 +99,11 @@ def test_a_closed_pipe_ends_quietly():
 @pytest.mark.parametrize(
     "argv, message",
     [
+        (
+            ["track", "--qp", "osqp", "--relinearize"],
+            "--qp, --relinearize apply to --controller mpc",
+        ),
+        (["track", "--qp-budget", "0"], "--qp-budget applies to --controller mpc only"),
         (["check-model", "--set", "m=0.05"], "expects params.NAME=VALUE"),
         (["check-model", "--set", "params.mass=0.05"], "unknown setting 'params.mass'"),
         (["render", "a.npz", "--out", "d", "--video", "v.mp4"], "either --out DIR or --video"),
