@@ -15,6 +15,7 @@ max|a - f| / max(max|f|, 1 m/s^2).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 
@@ -44,18 +45,21 @@ class ParameterFit:
     """Single-parameter fits, best first. ``error``: the error at the expected
     parameters; ``fits``: per parameter ``name``, ``value``, ``expected``, ``ratio``,
     ``error`` after its fit; ``likely``: the names whose fit explains the accelerations
-    (error <= ``explained_tol``)."""
+    (error <= ``explained_tol``). When none does, ``pairs``: the pairs of parameters whose
+    joint fit explains them (``names``, ``values``, ``expected``, ``ratios``, ``error``)."""
 
     error: float
     fits: tuple[dict, ...]
     likely: tuple[str, ...]
     explained_tol: float
+    pairs: tuple[dict, ...] = ()
 
     def to_dict(self) -> dict:
         return {
             "error": self.error,
             "fits": [dict(f) for f in self.fits],
             "likely": list(self.likely),
+            "pairs": [dict(p) for p in self.pairs],
             "explained_tol": self.explained_tol,
             "message": self.describe(),
         }
@@ -63,12 +67,23 @@ class ParameterFit:
     def describe(self) -> str:
         """One line, e.g. 'the model behaves as if load mass m = 0.052 kg (1.3x the expected
         0.04), which explains the accelerations (error 2.2e-01 -> 1.4e-09)'."""
+        if not self.likely and self.pairs:
+            options = []
+            for pair in self.pairs:
+                options.append(" and ".join(
+                    f"{FIT_PARAMETERS[n][0]} {n} = {v:.6g} {FIT_PARAMETERS[n][1]} ({r:.4g}x)"
+                    for n, v, r in zip(pair["names"], pair["values"], pair["ratios"])
+                ))  # fmt: skip
+            return (
+                f"the model behaves as if {' or '.join(options)}, which explains the "
+                f"accelerations (error {self.error:.1e} -> {self.pairs[0]['error']:.1e})"
+            )
         if not self.likely:
             best = self.fits[0]
             return (
-                f"no single parameter explains the accelerations (best: {best['name']} = "
+                f"no parameter or pair explains the accelerations (best single: {best['name']} = "
                 f"{best['value']:.6g}, error {self.error:.1e} -> {best['error']:.1e}); "
-                "more than one parameter, or physics outside the model, differs"
+                "more than two parameters, or physics outside the model, differ"
             )
         parts = []
         for fit in self.fits:
@@ -102,37 +117,61 @@ def fit_parameters(
     base = qm.dynamics(X, U, params=params)[:, 4:]
     scale = np.maximum(np.max(np.abs(a), axis=1), 1.0)[:, None]
 
-    def accel(name: str, s: float) -> np.ndarray:
-        p = params.replace(**{name: getattr(params, name) * float(np.exp(s))})
+    def accel(which: tuple[str, ...], s) -> np.ndarray:
+        p = params.replace(**{n: getattr(params, n) * float(np.exp(v)) for n, v in zip(which, s)})
         return qm.dynamics(X, U, params=p)[:, 4:]
 
-    fits = []
+    def residual(s, which):
+        return ((accel(which, s) - a) / scale).ravel()
+
+    def describe_fit(which, s) -> dict:
+        expected = [getattr(params, n) for n in which]
+        values = [e * float(np.exp(v)) for e, v in zip(expected, s)]
+        return {
+            "names": list(which),
+            "values": values,
+            "expected": expected,
+            "ratios": [v / e for v, e in zip(values, expected)],
+            "error": _error(a, accel(which, s)),
+        }
+
+    fits, start = [], {}
     for name in names:
-
-        def residual(s, name=name):
-            return ((accel(name, s[0]) - a) / scale).ravel()
-
         coarse = minimize_scalar(
-            lambda s, name=name: float(np.sum(residual([s], name) ** 2)),
+            lambda v, name=name: float(np.sum(residual([v], (name,)) ** 2)),
             bounds=(-3.0, 3.0),
             method="bounded",
             options={"xatol": 1e-6},
         )
-        fine = least_squares(residual, [coarse.x], xtol=1e-15, ftol=1e-15, gtol=1e-15)
-        s = float(np.clip(fine.x[0], -3.0, 3.0))
-        expected = getattr(params, name)
-        value = expected * float(np.exp(s))
-        fits.append(
-            {
-                "name": name,
-                "value": value,
-                "expected": expected,
-                "ratio": value / expected,
-                "error": _error(a, accel(name, s)),
-            }
+        fine = least_squares(
+            residual, [coarse.x], args=((name,),), xtol=1e-15, ftol=1e-15, gtol=1e-15
         )
+        start[name] = float(np.clip(fine.x[0], -3.0, 3.0))
+        fit = describe_fit((name,), [start[name]])
+        fits.append({"name": name, "value": fit["values"][0], "expected": fit["expected"][0],
+                     "ratio": fit["ratios"][0], "error": fit["error"]})  # fmt: skip
     fits.sort(key=lambda f: f["error"])
     likely = tuple(f["name"] for f in fits if f["error"] <= explained_tol)
+    pairs = []
+    if not likely:  # two parameters at once (J with l is one degree of freedom: skipped)
+        for which in itertools.combinations(names, 2):
+            if set(which) == {"J", "l"}:
+                continue
+            fine = least_squares(
+                residual,
+                [start[n] for n in which],
+                args=(which,),
+                bounds=(-3.0, 3.0),
+                xtol=1e-15,
+                ftol=1e-15,
+                gtol=1e-15,
+            )
+            pairs.append(describe_fit(which, fine.x))
+        pairs.sort(key=lambda f: f["error"])
     return ParameterFit(
-        error=_error(a, base), fits=tuple(fits), likely=likely, explained_tol=explained_tol
+        error=_error(a, base),
+        fits=tuple(fits),
+        likely=likely,
+        explained_tol=explained_tol,
+        pairs=tuple(p for p in pairs if p["error"] <= explained_tol),
     )

@@ -39,14 +39,25 @@ def test_the_changed_parameter_is_found(mismatch, likely, value):
     assert "the model behaves as if" in fit["message"]
 
 
-def test_two_changes_are_not_blamed_on_one_and_a_good_twin_on_none():
+def test_two_changes_are_found_as_a_pair_three_are_not_blamed_on_two():
     res = check_model(
         make_variant(Mismatch(load_mass=1.3, link_length=1.2), rotor_limits=False),
         samples=200,
         rollouts=False,
     )
-    assert res.parameter_fit["likely"] == []
-    assert "no single parameter explains" in res.parameter_fit["message"]
+    fit = res.parameter_fit
+    assert fit["likely"] == [] and len(fit["pairs"]) == 1
+    pair = fit["pairs"][0]
+    assert pair["names"] == ["m", "L"] and pair["error"] < 1e-6
+    assert pair["values"] == pytest.approx([1.3 * P.m, 1.2 * P.L], rel=1e-6)
+    assert "load mass m = 0.052 kg (1.3x) and link length L = 0.24 m (1.2x)" in fit["message"]
+    three = check_model(
+        make_variant(Mismatch(load_mass=1.3, link_length=1.2, drone_mass=0.9), rotor_limits=False),
+        samples=200,
+        rollouts=False,
+    ).parameter_fit
+    assert three["likely"] == [] and three["pairs"] == []
+    assert "no parameter or pair explains" in three["message"]
     assert check_model(samples=100, rollouts=False).parameter_fit is None
 
 
