@@ -10,7 +10,6 @@ import argparse
 import contextlib
 import json
 import os
-import pathlib
 import sys
 from collections.abc import Sequence
 
@@ -29,6 +28,10 @@ class _Parser(argparse.ArgumentParser):
 def _cmd_check_model(args: argparse.Namespace) -> int:
     from quadmj.checkmodel import check_model
 
+    if args.model is not None:
+        from quadmj.files import load_mjcf
+
+        load_mjcf(args.model)  # a bad file: one line naming it
     result = check_model(
         args.model, params=_params_from_args(args), samples=args.samples, seed=args.seed
     )
@@ -73,7 +76,13 @@ def _task_from_args(args: argparse.Namespace):
 
     overrides: dict = {}
     if getattr(args, "config", None):
+        from quadmj.errors import InputError
+
         overrides.update(load_overrides(args.config))
+        try:  # the file's own settings, checked first so that errors name it
+            get_task(args.task).override(overrides)
+        except InputError as exc:
+            raise InputError(f"{args.config}: {exc}") from None
     for item in getattr(args, "set", None) or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
@@ -157,6 +166,10 @@ def _track_settings(args: argparse.Namespace):
         mismatch=Mismatch.parse(args.mismatch),
         noise_std=args.noise,
         seed=args.seed,
+        sensors=args.sensors,
+        estimator=args.estimator,
+        sensor_noise=args.sensor_noise,
+        process_noise=args.process_noise,
         disturbances=tuple(args.disturb or ()),
     )
     _check_controller_options(args)
@@ -187,6 +200,8 @@ _VIDEO_FLAGS = (
     ("shadows", "--shadows"),
     ("no_inset", "--no-inset"),
     ("video", "--video"),
+    ("speed", "--speed"),
+    ("window", "--window"),
 )
 
 
@@ -209,6 +224,8 @@ def _video_options(args: argparse.Namespace):
         camera=args.camera or "side",
         shadows=args.shadows,
         inset=not args.no_inset,
+        speed=args.speed or 1.0,
+        window=args.window,
     )
 
 
@@ -247,7 +264,30 @@ def _check_controller_options(args: argparse.Namespace) -> None:
         )
 
 
+def _window(text: str) -> tuple[float, float]:
+    """``T0:T1`` [s] -> (T0, T1)."""
+    a, sep, b = text.partition(":")
+    try:
+        window = (float(a), float(b))
+    except ValueError:
+        window = ()
+    if not sep or len(window) != 2 or not window[0] < window[1]:
+        raise argparse.ArgumentTypeError(f"expected T0:T1 in seconds with T0 < T1, got {text!r}")
+    return window
+
+
 def _add_video_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--speed",
+        type=_positive_float,
+        help="playback speed: 2 plays 2 s of flight per second of video (default 1)",
+    )
+    p.add_argument(
+        "--window",
+        type=_window,
+        metavar="T0:T1",
+        help="film only the flight between T0 and T1 seconds, e.g. 8:20",
+    )
     p.add_argument(
         "--size", type=_size, metavar="WxH", help="video size, even numbers (default 640x480)"
     )
@@ -266,7 +306,7 @@ def _add_video_options(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_render(args: argparse.Namespace) -> int:
-    from quadmj.errors import InputError
+    from quadmj.files import regular_file
     from quadmj.io import ensure_dir
     from quadmj.outputs import render_video_path
     from quadmj.runs import render_files
@@ -275,13 +315,17 @@ def _cmd_render(args: argparse.Namespace) -> int:
     path = render_video_path(args.files, out=args.out, video=args.video)
     if path.exists() and not args.quiet:
         print(f"quadmj render: replacing {path}", file=sys.stderr)
-    missing = [f for f in args.files if not pathlib.Path(f).is_file()]
-    if missing:  # checked before any folder is made
-        raise InputError(f"closed-loop file not found: {missing[0]}")
+    for f in args.files:  # checked before any folder is made
+        regular_file(f, "a closed_loop.npz (quadmj track) or trajectory.npz (quadmj optimize)")
     ensure_dir(path.parent)  # runs/X/, videos/ or the folder of --video
     try:
         path = render_files(
-            args.files, path, options=options, model_path=args.model, progress=_show_progress(args)
+            args.files,
+            path,
+            options=options,
+            model_path=args.model,
+            progress=_show_progress(args),
+            labels=args.label,
         )
     except RuntimeError as exc:
         if isinstance(exc, _render_errors()):
@@ -380,6 +424,19 @@ def _print_track_table(run, summary: dict) -> None:
             f"{summary['real_time_factor']:.0f}x real time",
         ),
     ]
+    if "estimation" in m:  # output feedback
+        est = m["estimation"]
+        text = (
+            f"{est['sensor_set']}, {est['estimator']}: rms xp {est['rms']['xp'] * 1e3:.2f} mm, "
+            f"alpha {est['rms']['alpha'] * 1e3:.2f} mrad"
+        )
+        if "nees" in est:
+            lo, hi = est["nees"]["bounds"]
+            text += (
+                f"; NEES {est['nees']['mean']:.3g} ({est['nees']['verdict']}, "
+                f"[{lo:.2f}, {hi:.2f}]); {est['step_time_us']['p50']:.1f} us/step"
+            )
+        rows.append(("estimation", text))
     if "solve_time_ms" in m:
         s_ = m.get("qp_time_ms", m["solve_time_ms"])  # update + solve on the wall clock
         rows.append(
@@ -641,6 +698,30 @@ def _build_parser() -> argparse.ArgumentParser:
         help="Gaussian sensor noise std on every state (default 0)",
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    # Output feedback (quadmj.sensors, quadmj.estimation).
+    p.add_argument(
+        "--sensors",
+        choices=("full", "pose+encoder", "pose+imu"),
+        help="measure with these sensors and control the estimate (default: the true state)",
+    )
+    p.add_argument(
+        "--estimator",
+        choices=("ekf", "iekf", "none"),
+        default="ekf",
+        help="state estimator for --sensors (default ekf; iekf: iterated EKF; none only with full)",
+    )
+    p.add_argument(
+        "--sensor-noise",
+        metavar="NAME=VALUE,...",
+        help="sensor noise stds: position, pitch, encoder, accel, gyro, accel_bias, "
+        "gyro_bias, velocity, rate, scale (x defaults); 'off' for none",
+    )
+    p.add_argument(
+        "--process-noise",
+        metavar="NAME=VALUE,...",
+        help="EKF process noise stds: force_sum, force_diff, accel_x, accel_y, "
+        "accel_alpha, accel_theta",
+    )
     p.add_argument(
         "--disturb",
         action="append",
@@ -773,6 +854,12 @@ def _build_parser() -> argparse.ArgumentParser:
         help="video file (default <run>/closed_loop.mp4, or videos/<run1>_vs_<run2>.mp4)",
     )
     p.add_argument("--model", metavar="FILE.xml", help="film with this MJCF instead")
+    p.add_argument(
+        "--label",
+        action="append",
+        metavar="TEXT",
+        help="caption of each file's panel, in order (repeat once per file)",
+    )
     _add_video_options(p)
     _add_print_options(p)
     p.set_defaults(func=_cmd_render)

@@ -1,4 +1,4 @@
-"""Discrete-time models as the trajectory solvers see them.
+"""Discrete-time models as the trajectory solvers see them (``DiscreteModel``).
 
 A model x[t+1] = F(x[t], u[t]) offers, for a trajectory X: [T+1, n], U: [T, m]:
 
@@ -7,6 +7,9 @@ A model x[t+1] = F(x[t], u[t]) offers, for a trajectory X: [T+1, n], U: [T, m]:
   linearize(X, U)                  -> A [T, n, n], B [T, n, m]
   second_order(X, U, lam)          -> Hxx [T, n, n], Huu [T, m, m], Hux [T, m, n]
                                       = sum_i lam[t+1, i] d^2 F_i / d(x, u)^2 at stage t
+  structure                        the nonzeros of A - I and B (``lqr.Structure``), or None
+  riccati_into(A, B, Q, ...)       optional: the model's own compiled ``lqr.riccati_into``
+                                   (same arguments without the structure's)
 
 ``EulerQuadrotor`` is the report's model (explicit Euler of f, compiled kernels);
 ``LinearModel`` is an affine model F = A x + B u + c, used to test the solvers against
@@ -15,19 +18,51 @@ closed-form LQ answers.
 
 from __future__ import annotations
 
+from typing import Protocol, runtime_checkable
+
 import numba
 import numpy as np
 
+from quadmj import lqr
 from quadmj import model as qm
 from quadmj.errors import InputError
 from quadmj.params import Params
 
-__all__ = ["EulerQuadrotor", "LinearModel"]
+__all__ = ["DiscreteModel", "EulerQuadrotor", "LinearModel"]
+
+
+@runtime_checkable
+class DiscreteModel(Protocol):
+    """What the trajectory solvers need of a model x[t+1] = F(x[t], u[t]) (see the module
+    docstring for shapes). ``structure``: where A - I and B can be nonzero (None: unknown,
+    found from the data)."""
+
+    nx: int
+    nu: int
+    structure: lqr.Structure | None
+
+    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray: ...
+
+    def closed_loop(
+        self, X: np.ndarray, U: np.ndarray, K: np.ndarray, sigma: np.ndarray, gamma: float
+    ) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def linearize(self, X: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def second_order(
+        self, X: np.ndarray, U: np.ndarray, lam: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
 
 _jit = numba.njit(cache=True, nogil=True)
 
 
-@_jit
+@numba.njit(
+    "void(f8[:, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1], f8, f8[::1], f8, f8[:, ::1], "
+    "f8[:, ::1])",
+    cache=True,
+    nogil=True,
+)
 def _quad_closed_loop_into(X, U, K, sigma, gamma, p, dt, Xn, Un):
     T, n, m = U.shape[0], X.shape[1], U.shape[1]
     for i in range(n):
@@ -56,11 +91,40 @@ def _quad_second_order_into(X, U, p, dt, lam, Hxx, Huu, Hux):
                 Hux[t, i, j] = dt * H[8 + i, j]
 
 
+def _c(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (no copy when it already is one): the compiled
+    kernels have explicit signatures."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+# The structure of the Euler step's Jacobians (model.JACOBIAN_NONZEROS, checked equal in the
+# tests) as tuples: compile-time constants for the compiler, which then unrolls every loop
+# of the Riccati pass over them (~20 % faster than the same pass on index arrays).
+_DK = (0, 1, 2, 3, 4, 4, 4, 5, 5, 5, 6, 6)
+_DJ = (4, 5, 6, 7, 2, 3, 6, 2, 3, 6, 2, 3)
+_BK = (4, 5, 6, 7)
+_BJ = (0, 0, 0, 1)
+
+
+@numba.njit(
+    "i8(f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, :, ::1], f8[:, ::1], "
+    "f8[:, ::1], f8[:, ::1], f8[::1], f8[:, :, ::1], f8[:, ::1], f8[:, :, ::1], f8[:, ::1])",
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def _quad_riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
+    return lqr._riccati_pass(8, 2, A, B, _DK, _DJ, _BK, _BJ, Q, R, S, q, r, QT, qT, K, sigma, P, p)
+
+
 class EulerQuadrotor:
     """The report's discrete model x[t+1] = x[t] + dt f(x[t], u[t]) (n = 8, m = 2)."""
 
     nx = qm.NX
     nu = qm.NU
+    structure = lqr.Structure.from_indices(
+        *zip(*qm.JACOBIAN_NONZEROS[0]), *zip(*qm.JACOBIAN_NONZEROS[1])
+    )
 
     def __init__(self, params: Params | None = None, *, dt: float) -> None:
         self.params = params or Params()
@@ -70,6 +134,12 @@ class EulerQuadrotor:
     def __repr__(self) -> str:
         return f"EulerQuadrotor(dt={self.dt}, params={self.params})"
 
+    @staticmethod
+    def riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p) -> int:
+        """``lqr.riccati_into`` on this model's linearization (A, B of ``linearize``), with
+        n = 8, m = 2 and the structure of ``structure`` built into the compiled code."""
+        return _quad_riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p)
+
     def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
         X = np.empty((len(U) + 1, self.nx))
         qm.rollout_into(
@@ -78,12 +148,14 @@ class EulerQuadrotor:
         return X
 
     def closed_loop(self, X, U, K, sigma, gamma: float):
+        X, U, K, sigma = _c(X), _c(U), _c(K), _c(sigma)
         Xn = np.empty_like(X)
         Un = np.empty_like(U)
         _quad_closed_loop_into(X, U, K, sigma, float(gamma), self._p, self.dt, Xn, Un)
         return Xn, Un
 
     def linearize(self, X, U):
+        X, U = _c(X), _c(U)
         T = len(U)
         A = np.empty((T, self.nx, self.nx))
         B = np.empty((T, self.nx, self.nu))
@@ -110,6 +182,7 @@ class LinearModel:
             raise InputError(f"A must be [n, n] and B [n, m], got {self.A.shape}, {self.B.shape}")
         self.c = np.zeros(n) if c is None else np.asarray(c, dtype=np.float64)
         self.nx, self.nu = n, self.B.shape[1]
+        self.structure = lqr.Structure.of(self.A[None], self.B[None])
         self.dt = float(dt)
 
     def rollout(self, x0, U):

@@ -117,6 +117,12 @@ def _scenario_parts(settings) -> list[str]:
         parts.append(f"{d.kind}-{d.body}-fx{d.fx:g}-fy{d.fy:g}-t{d.t:g}")
     if np.any(np.asarray(sc.noise_std, dtype=float) > 0):
         parts.append(f"noise{_num(sc.noise_std)}" + (f"-seed{sc.seed}" if sc.seed else ""))
+    if getattr(sc, "sensors", None) is not None:
+        parts.append(f"{sc.sensors}-{sc.estimator}")
+    for name in ("sensor_noise", "process_noise"):
+        value = getattr(sc, name, None)
+        if value is not None and value != getattr(Scenario(), name, None):
+            parts.append(f"{name.replace('_', '-')}-" + _hash(dataclasses.asdict(value), 6))
     if st.model_path is not None:
         parts.append(pathlib.Path(st.model_path).stem)
     if not st.rotor_limits:

@@ -27,6 +27,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Mapping
+from typing import Any
 
 import mujoco
 import numba
@@ -69,18 +70,29 @@ class ModelPlant:
         self._p = self.params.as_array()
         self._buf = np.empty((2, NX))
         self.x = np.zeros(NX)
+        self.u_last = np.zeros(2)
 
     def reset(self, x0) -> None:
         self.x = np.array(x0, dtype=float)
+        self.u_last = np.zeros(2)
 
     def step(self, u) -> np.ndarray:
         u = clip_rotors(u, self.rotor_max)
         rollout_into(self.x, u[None], self._p, self.dt, self._buf)
         self.x = self._buf[1].copy()
+        self.u_last = np.array(u, dtype=float)
         return u
 
     def state(self) -> np.ndarray:
         return self.x.copy()
+
+    def sensor_readings(self, *, state: bool = True, imu: bool = True) -> np.ndarray:
+        """The clean raw sensor channels [15] (``quadmj.sensors``) computed analytically,
+        under the last applied input (zero before the first step, as in MuJoCo); every
+        channel always (``state``, ``imu`` are for the MuJoCo plant's speed)."""
+        from quadmj.sensors import raw_channels
+
+        return raw_channels(self.x, self.u_last, params=self.params)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -261,6 +273,24 @@ class MujocoPlant:
     def state(self) -> np.ndarray:
         return self.map.state(self.data)
 
+    def sensor_readings(self, *, state: bool = True, imu: bool = True) -> np.ndarray:
+        """The clean raw sensor channels [15] from the MJCF's sensors (``quadmj.sensors``,
+        resolved by name on first use), recomputed at the current state (after
+        ``mj_step`` the sensordata belongs to the start of the last substep): by
+        ``mj_forward``, or with ``imu=False`` by the position stage only (kinematics and
+        position sensors: the IMU channels are then stale); ``state=False`` leaves the
+        state channels (the ``full`` set's) at 0."""
+        if getattr(self, "sensor_map", None) is None:
+            from quadmj.sensors import SensorMap
+
+            self.sensor_map = SensorMap(self.model, self.map)
+        if imu:
+            mujoco.mj_forward(self.model, self.data)
+        else:
+            mujoco.mj_kinematics(self.model, self.data)
+            mujoco.mj_sensorPos(self.model, self.data)
+        return self.sensor_map.read(self.data, state=state)
+
 
 def parse_perturbation(spec: str | Mapping[str, float] | None) -> dict[str, float]:
     """``"alpha=0.3,theta=0.25"`` (or a mapping) -> {name: offset}, names of the state."""
@@ -301,8 +331,22 @@ class Scenario:
     noise_std: float | tuple[float, ...] = 0.0
     seed: int = 0
     disturbances: tuple[Disturbance, ...] = ()
+    # Output feedback (``quadmj.sensors``, ``quadmj.estimation``): sensors None reads the
+    # true state (+ noise_std); else a sensor set read through an estimator ("ekf", or
+    # "none" for "full"), with its SensorNoise and the filter's ProcessNoise.
+    sensors: str | None = None
+    estimator: str = "ekf"
+    sensor_noise: Any = None
+    process_noise: Any = None
 
     def __post_init__(self) -> None:
+        from quadmj.estimation import ProcessNoise, check_output_feedback
+        from quadmj.sensors import SensorNoise
+
+        sensors, _ = check_output_feedback(self.sensors, self.estimator)
+        object.__setattr__(self, "sensors", sensors)
+        object.__setattr__(self, "sensor_noise", SensorNoise.parse(self.sensor_noise))
+        object.__setattr__(self, "process_noise", ProcessNoise.parse(self.process_noise))
         object.__setattr__(self, "perturb", parse_perturbation(self.perturb))
         dists = tuple(Disturbance.parse(d) if isinstance(d, str) else d for d in self.disturbances)
         if not all(isinstance(d, Disturbance) for d in dists):
@@ -325,6 +369,8 @@ class Scenario:
         if np.any(np.asarray(self.noise_std) > 0):
             parts.append(f"noise {self.noise_std}")
         parts.extend(d.describe() for d in self.disturbances)
+        if self.sensors is not None:
+            parts.append(f"sensors {self.sensors} ({self.estimator})")
         return "; ".join(parts)
 
 
@@ -357,6 +403,18 @@ class ClosedLoop:
     u_cmd: np.ndarray | None = None
     rotor_max: float | None = None
     weight: float | None = None
+    # Output feedback (``quadmj.estimation.OutputFeedback.arrays``; None without sensors):
+    # y [N+1, m] measurements, x_est [N+1, 8] estimates (what the controller read),
+    # est_std [N+1, 8], P [N+1, 8, 8], nis [N+1].
+    y: np.ndarray | None = None
+    x_est: np.ndarray | None = None
+    est_std: np.ndarray | None = None
+    P: np.ndarray | None = None
+    nis: np.ndarray | None = None
+    sensor_set: str | None = None
+    sensor_channels: tuple = ()
+    estimator: str | None = None
+    estimator_stats: dict = dataclasses.field(default_factory=dict)
 
     @property
     def error(self) -> np.ndarray:
@@ -376,12 +434,17 @@ def run_closed_loop(
     seed: int = 0,
     divergence: Mapping[str, float] | None = None,
     progress=None,
+    sensors=None,
+    estimator=None,
 ) -> ClosedLoop:
     """Run ``controller`` on ``plant`` from x0 for ``steps`` control periods (default:
     the whole optimal trajectory, len(u_opt)). The run stops as "diverged" when the state
     is not finite or its error leaves ``divergence`` (default ``DIVERGENCE``: position
     error [m], |theta - theta*| [rad], any |x - x*|). ``progress(k, steps)`` is called
-    every 100 steps (for a progress bar)."""
+    every 100 steps (for a progress bar). ``sensors`` (``quadmj.sensors.Sensors``) and
+    ``estimator`` (e.g. ``quadmj.estimation.ExtendedKalmanFilter``, started at x_opt[0]):
+    the controller reads the estimate from the plant's measurements instead of the true
+    state (``noise_std`` is then unused)."""
     x_opt = np.asarray(x_opt, dtype=float)
     u_opt = np.asarray(u_opt, dtype=float)
     steps = len(u_opt) if steps is None else int(steps)
@@ -399,6 +462,12 @@ def run_closed_loop(
     last = len(x_opt) - 1
     plant.reset(x0)
     controller.reset()
+    fb = None
+    if sensors is not None:  # output feedback: measure, estimate, control the estimate
+        from quadmj.estimation import OutputFeedback
+
+        fb = OutputFeedback(sensors, estimator, steps)
+        fb.start(x_opt[0], seed)
     status, message, done = "ok", f"{steps} steps", steps
     t_wall = time.perf_counter()
     for k in range(steps):
@@ -419,6 +488,8 @@ def run_closed_loop(
             message = f"a state error exceeds {any_max:g} at t = {k * plant.dt:g} s"
             break
         xm = x + std * rng.standard_normal(NX) if noisy else x
+        if fb is not None:  # the controller reads the estimate from the measurements
+            xm = fb.observe(k, plant, U[k - 1] if k else None)
         Xm[k] = xm
         u = controller(k, xm)
         if not (math.isfinite(u[0]) and math.isfinite(u[1])):
@@ -430,7 +501,7 @@ def run_closed_loop(
             progress(k, steps)
     else:
         X[steps] = plant.state()
-        Xm[steps] = X[steps]
+        Xm[steps] = X[steps] if fb is None else fb.observe(steps, plant, U[steps - 1])
         if not np.all(np.isfinite(X[steps])):
             status, message = "diverged", "the plant state is not finite at the end"
     wall = time.perf_counter() - t_wall
@@ -456,6 +527,7 @@ def run_closed_loop(
         u_cmd=Uc[: n - 1],
         rotor_max=getattr(plant, "rotor_max", None),
         weight=getattr(plant, "weight", None),
+        **(fb.arrays(n) if fb is not None else {}),
     )
 
 

@@ -53,9 +53,9 @@ def test_clipped_duration_is_reported(tmp_path, capsys):
 
 
 def test_render_without_opengl_is_one_line(tmp_path, monkeypatch, capsys):
-    from quadmj import render
+    from quadmj.render import backend
 
-    monkeypatch.setattr(render, "gl_available", lambda: (False, "no OpenGL here (test)"))
+    monkeypatch.setattr(backend, "gl_available", lambda: (False, "no OpenGL here (test)"))
     np.savez(tmp_path / "good.npz", t=np.arange(3) * 0.1, x=np.zeros((3, 8)))
     assert main(["render", str(tmp_path / "good.npz")]) == 1
     err = capsys.readouterr().err

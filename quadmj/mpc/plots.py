@@ -15,7 +15,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from quadmj.errors import InputError
-from quadmj.plots import _pyplot, _save
+from quadmj.plots import _figure, _save
 
 __all__ = ["plot_solve_times"]
 
@@ -30,8 +30,12 @@ def plot_solve_times(
     for label, st in runs.items():
         if "qp_time_ms" not in st:
             raise InputError(f"run {label!r} has no MPC timing (qp_time_ms): not an MPC run?")
-    plt = _pyplot()
-    fig, axes = plt.subplots(len(runs), 1, figsize=(9, 2.6 * len(runs) + 0.6), squeeze=False)
+    height = 2.6 * len(runs) + 0.6
+    fig = _figure(
+        (9, height), title or None, left=0.09, right=0.98, bottom=0.5 / height,
+        top=1 - 0.45 / height, hspace=0.55,
+    )  # fmt: skip
+    axes = fig.subplots(len(runs), 1, squeeze=False)
     for ax, (label, st) in zip(axes[:, 0], runs.items()):
         qp = np.asarray(st["qp_time_ms"], float)
         solve = np.asarray(st["solve_time_ms"], float)
@@ -58,7 +62,4 @@ def plot_solve_times(
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7, loc="upper right", ncol=3)
     axes[-1, 0].set_xlabel("t [s]")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
     return _save(fig, path)
