@@ -19,6 +19,7 @@ from __future__ import annotations
 import itertools
 import os
 import pathlib
+import sys
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -67,11 +68,25 @@ def _figure(figsize, title: str | None = None, **margins):
     return fig
 
 
+def _pyplot():
+    """pyplot on the Agg backend (for modules that draw with it, e.g. ``quadmj.mpc.plots``;
+    the plots here use ``_figure``, which needs no pyplot)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def _save(fig, path: str | os.PathLike) -> pathlib.Path:
     path = pathlib.Path(path)
     with atomic_path(path, ".png") as tmp:
         # zlib level 1: ~4x faster to encode than the default 6, files ~1.3x larger
         fig.savefig(tmp, dpi=_DPI, format="png", pil_kwargs={"compress_level": 1})
+    plt = sys.modules.get("matplotlib.pyplot")
+    if plt is not None:  # a pyplot figure: release it (a no-op for the others)
+        plt.close(fig)
     return path
 
 
