@@ -106,7 +106,10 @@ class OptimizeRun:
 
     def summary(self) -> dict[str, Any]:
         res = self.result
+        from quadmj.outputs import IDENTITY_KEY, run_identity
+
         return {
+            IDENTITY_KEY: run_identity("optimize", self.task),
             "task": self.task.name,
             "reference": self.task.reference,
             "cost": res.cost,
@@ -162,8 +165,19 @@ def optimize(
     *,
     plots: bool = True,
     progress: bool = False,
+    force: bool = False,
 ) -> OptimizeRun:
-    """Solve ``task`` and write its files to ``out_dir`` (None: write nothing)."""
+    """Solve ``task`` and write its files to ``out_dir`` (None: write nothing). A folder
+    holding another run is refused (``quadmj.outputs.claim``) unless ``force``."""
+    from quadmj.outputs import claim, run_identity
+
+    if out_dir is not None:
+        claim(
+            out_dir,
+            run_identity("optimize", task),
+            force=force,
+            legacy={"settings": task.to_dict()},
+        )
     if plots and out_dir is not None:
         wanted = set(task.newton.store_iterates) if task.newton.store_iterates != "all" else None
         changes = {}
@@ -387,8 +401,11 @@ class TrackRun:
         return self.verdict.tracked
 
     def summary(self) -> dict[str, Any]:
+        from quadmj.outputs import IDENTITY_KEY, run_identity
+
         m, v, cl, st = self.metrics, self.verdict, self.closed_loop, self.settings
         out = {
+            IDENTITY_KEY: run_identity("track", self.task, st),
             "task": self.task.name,
             "controller": cl.controller,
             "plant": cl.plant,
@@ -636,13 +653,18 @@ def track(
     video=None,
     video_path: str | os.PathLike | None = None,
     progress: bool = False,
+    force: bool = False,
 ) -> TrackRun:
     """Optimize ``task``, design the tracker, run it closed loop, write the files.
 
     ``video``: a ``quadmj.render.VideoOptions`` to render the run to ``video_path``
-    (default ``out_dir/<task>_<controller>_<plant>.mp4``), or None for no video.
+    (default ``out_dir/<task>_<controller>_<plant>[_<what differs>].mp4``), or None for
+    no video. A folder or video holding another run is refused
+    (``quadmj.outputs.claim``) unless ``force``.
     """
     import time
+
+    from quadmj.outputs import claim, run_identity, track_video_path
 
     settings = settings or TrackSettings()
     if settings.model_path is not None:  # every input checked before any output exists
@@ -651,6 +673,16 @@ def track(
         load_mjcf(settings.model_path)
     if video is not None and video_path is not None:
         _check_video_path(video_path)
+    if out_dir is not None:
+        if video is not None and video_path is None:
+            video_path = track_video_path(task, settings, out=out_dir, name=None)
+        claim(
+            out_dir,
+            run_identity("track", task, settings),
+            files=(video_path,) if video is not None else (),
+            force=force,
+            legacy=_legacy_identity(task, settings),
+        )
     prepared = prepare(task, settings, progress=progress)
     timings = dict(prepared.timings)
     out = ensure_dir(out_dir) if out_dir is not None else None
@@ -685,9 +717,7 @@ def track(
         from quadmj.render import RenderUnavailable
 
         t0 = time.perf_counter()
-        path = pathlib.Path(
-            video_path or out / f"task{task.name}_{settings.controller}_{settings.plant}.mp4"
-        )
+        path = pathlib.Path(video_path)
         ensure_dir(path.parent)
         plant_model = None
         if settings.plant == "mujoco":
@@ -714,6 +744,20 @@ def track(
         summary["video_error"] = video_error
     save_json(files["summary"], summary)
     return run_
+
+
+def _legacy_identity(task: Task, settings: TrackSettings) -> dict[str, Any]:
+    """summary.json entries of the same run as written before run identities existed."""
+    sc = settings.scenario
+    return {
+        "task": task.name,
+        "controller": settings.controller,
+        "plant": settings.plant,
+        "perturbation": dict(sc.perturb),
+        "mismatch": dataclasses.asdict(sc.mismatch),
+        "model_path": str(settings.model_path or ""),
+        "design_params": task.params.to_dict(),
+    }
 
 
 def closed_loop_arrays(run: TrackRun) -> dict[str, np.ndarray]:
@@ -801,6 +845,36 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
         )
     finally:
         bar.close()
+
+
+def read_run(path, *, model_path=None) -> dict[str, Any]:
+    """A saved run (``closed_loop.npz`` of track, or ``trajectory.npz`` of optimize) with
+    the MuJoCo model it was simulated in (its recorded MJCF and mismatch, or
+    ``model_path``): a dict of ``x`` [N+1, 8], ``t`` [N+1] s, ``x_ref``, ``x_opt`` (None
+    when absent) and ``model`` (an MjModel)."""
+    from quadmj.errors import InputError
+    from quadmj.files import load_mjcf, load_npz
+    from quadmj.twin import load_model
+    from quadmj.variants import Mismatch, make_variant
+
+    if model_path is not None:
+        load_mjcf(model_path)
+    what = "a closed_loop.npz (quadmj track) or trajectory.npz (quadmj optimize)"
+    data = load_npz(path, what, required=("t", "x"))
+    try:
+        mm = Mismatch(**json.loads(str(data["mismatch"]))) if "mismatch" in data else Mismatch()
+    except (ValueError, TypeError) as exc:
+        raise InputError(f"{path}: its mismatch record is not a Mismatch ({exc})") from None
+    recorded = str(data["model_path"]) if "model_path" in data else ""
+    mpath = model_path or (recorded or None)
+    model = make_variant(mm, path=mpath) if not mm.is_nominal else load_model(mpath)
+    return {
+        "x": data["x"],
+        "t": data["t"],
+        "x_ref": data.get("x_ref"),
+        "x_opt": data.get("x_opt"),
+        "model": model,
+    }
 
 
 def render_files(paths, out, *, options=None, model_path=None, progress: bool = False, labels=None):

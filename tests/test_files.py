@@ -57,7 +57,7 @@ def test_bad_config_file(tmp_path, capsys, kind):
     argv = ["optimize", "--task", "2", "--duration", "1", "--config", str(path), "--out", str(out)]
     expected = {
         **CONFIG_EXPECTED,
-        "wrong key": "unknown setting 'rtoll'",
+        "wrong key": "unknown setting 'newton.rtoll'",
         "wrong value": "dt expects float",
         "not text": "not UTF-8 text",
     }[kind]
@@ -129,7 +129,7 @@ def test_bad_npz_to_render(tmp_path, capsys, kind):
     path = files[kind]
     out = tmp_path / "videos" / "v.mp4"
     (tmp_path / "videos").mkdir()
-    _fails_cleanly(["render", str(path), "--out", str(out)], capsys, out, str(path), expected)
+    _fails_cleanly(["render", str(path), "--video", str(out)], capsys, out, str(path), expected)
 
 
 def test_render_captions_come_from_the_run(tmp_path, monkeypatch, capsys):
@@ -162,7 +162,7 @@ def test_render_without_opengl_is_one_line_exit_1(tmp_path, monkeypatch, capsys)
 
     np.savez(tmp_path / "run.npz", t=np.arange(5) * 0.1, x=np.zeros((5, 8)))
     monkeypatch.setattr(backend, "_gl_status", (False, "no DISPLAY, no usable EGL (test)"))
-    assert main(["render", str(tmp_path / "run.npz"), "--out", str(tmp_path / "v.mp4")]) == 1
+    assert main(["render", str(tmp_path / "run.npz"), "--video", str(tmp_path / "v.mp4")]) == 1
     err = capsys.readouterr().err.strip()
     assert "no usable EGL (test)" in err and len(err.splitlines()) == 1 and "Traceback" not in err
     assert not (tmp_path / "v.mp4").exists()
