@@ -520,6 +520,7 @@ def prepare(task: Task, settings: TrackSettings | None = None, *, progress: bool
     if not opt.converged:
         raise RunFailed(f"the optimal trajectory was not found: {opt.message}")
     t0 = time.perf_counter()
+    settings = _with_mpc_horizon(task, settings)
     weights = TrackingWeights.from_task(task, Qi=settings.Qi)
     design = design_tracking(
         opt.x,
@@ -531,6 +532,7 @@ def prepare(task: Task, settings: TrackSettings | None = None, *, progress: bool
         terminal=settings.terminal,
         pad=settings.mpc.horizon,
     )
+    design = _scale_terminal(task, settings, design)
     timings["design"] = time.perf_counter() - t0
     steps = len(opt.u)
     if settings.duration is not None:
@@ -556,6 +558,39 @@ def prepare(task: Task, settings: TrackSettings | None = None, *, progress: bool
         model_check=check,
         timings=timings,
     )
+
+
+def _with_mpc_horizon(task: Task, settings: TrackSettings) -> TrackSettings:
+    """``settings`` with the MPC horizon of ``task.tracking.horizon`` (the design is padded
+    by it). An explicit ``MPCSettings(horizon=...)`` that differs from the default (20)
+    wins; both given and different: InputError."""
+    from quadmj.errors import InputError
+    from quadmj.mpc import MPCSettings
+    from quadmj.tracking import TrackingConfig
+
+    cfg = getattr(task, "tracking", None) or TrackingConfig()
+    default = MPCSettings().horizon
+    mine = settings.mpc.horizon
+    if mine != default and cfg.horizon not in (default, mine):
+        raise InputError(
+            f"the MPC horizon is given twice: {mine} (--horizon / MPCSettings) and "
+            f"{cfg.horizon} (tracking.horizon); give one"
+        )
+    horizon = mine if mine != default else cfg.horizon
+    if horizon == mine:
+        return settings
+    return dataclasses.replace(settings, mpc=dataclasses.replace(settings.mpc, horizon=horizon))
+
+
+def _scale_terminal(task: Task, settings: TrackSettings, design):
+    """For the MPC, the design with its cost-to-go P scaled by ``tracking.terminal_scale``
+    (the MPC's terminal weight is P_{t+N}; the LQR uses only K, which stays as designed)."""
+    from quadmj.tracking import TrackingConfig
+
+    cfg = getattr(task, "tracking", None) or TrackingConfig()
+    if settings.controller != "mpc" or cfg.terminal_scale == 1.0:
+        return design
+    return dataclasses.replace(design, P=design.P * cfg.terminal_scale)
 
 
 def _model_check(settings: TrackSettings, params) -> dict:
