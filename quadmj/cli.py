@@ -604,6 +604,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     p.set_defaults(func=_cmd_render)
     _add_sweep_parser(sub)
+    _add_tune_parser(sub)
     return parser
 
 
@@ -861,6 +862,155 @@ def _cmd_sweep_show(args: argparse.Namespace) -> int:
             f" re-run {summary['status']}, final error {_mm(summary['final_error'])}"
         )
         _print_table([(k, str(v)) for k, v in run.files.items()])
+    return EXIT_OK
+
+
+# -- tune: automatic weight tuning (quadmj.tuning) ------------------------------------------
+
+
+def _add_tune_parser(sub) -> None:
+    p = sub.add_parser(
+        "tune",
+        help="tune the tracking weights with Optuna over a robustness campaign",
+        description=(
+            "An Optuna study over the tracking weights (tracking.Q, R, Qi; for MPC its "
+            "terminal scale): each trial runs a training campaign of N scenarios (drawn as "
+            "in 'quadmj sweep') and scores it (failures, 90th-percentile RMS error, control "
+            "effort); hopeless trials are pruned from partial campaigns. The best weights and "
+            "the starting ones then run a held-out campaign of M scenarios drawn with another "
+            "seed. Writes DIR/study.sqlite (the same command resumes; --trials is the total), "
+            "tuned.toml (a [tracking] table for track/sweep --config), summary.json, plots."
+        ),
+        epilog=(
+            "examples:\n"
+            "  quadmj tune --controller lqr --vary load_mass=0.5:1.6 --vary actuator_lag=0:0.03 "
+            "--train-samples 16 --val-samples 32 --trials 40 --out runs/tune-lqr\n"
+            "  quadmj tune ... --sampler cmaes --param Qi=1e3:1e6 --space space.toml\n"
+            "  several processes or machines on one study (same command, shared database):\n"
+            "  quadmj tune ... --storage postgresql://user:pw@db-host/quadmj --trials 200\n"
+            "  quadmj track --config runs/tune-lqr/tuned.toml\n"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--task", default="2", help="task: 1, 2 (default) or doubles")
+    p.add_argument("--controller", choices=("lqr", "mpc"), default="lqr", help="default lqr")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="task override; tracking.* set the starting weights")  # fmt: skip
+    p.add_argument("--config", metavar="FILE.toml", help="task overrides ([tracking] table ...)")
+    p.add_argument("--vary", action="append", metavar="NAME=LO:HI|NAME=a,b,c",
+                   help="a varied axis of the campaigns, as in sweep (repeatable)")  # fmt: skip
+    p.add_argument("--train-samples", type=_positive_int, default=16, metavar="N",
+                   help="training scenarios per trial (default 16)")  # fmt: skip
+    p.add_argument("--val-samples", type=_positive_int, default=32, metavar="M",
+                   help="held-out scenarios (default 32)")  # fmt: skip
+    p.add_argument("--trials", type=_positive_int, default=30, metavar="K",
+                   help="total finished trials of the study (default 30)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="training draws and sampler seed")
+    p.add_argument("--val-seed", type=int, help="held-out draws seed (default seed + 1)")
+    p.add_argument("--sampler", choices=("tpe", "cmaes", "random"), default="tpe")
+    p.add_argument("--pruner", choices=("median", "none"), default="median")
+    p.add_argument("--batch", type=_positive_int, metavar="B",
+                   help="runs between pruning checks (default N/4)")  # fmt: skip
+    p.add_argument("--space", metavar="FILE.toml", help="search space: a [space] table")
+    p.add_argument("--param", action="append", metavar="NAME=LO:HI[:lin]",
+                   help="add or change one searched parameter (repeatable)")  # fmt: skip
+    p.add_argument("--storage", metavar="URL", help="Optuna RDB storage (default DIR/study.sqlite)")
+    p.add_argument("--study-name", default="quadmj-tune", help="study name in the storage")
+    p.add_argument("--perturb", metavar="NAME=VALUE,...",
+                   help="base initial offsets (default alpha=0.3,theta=0.25)")  # fmt: skip
+    p.add_argument("--mismatch", metavar="NAME=VALUE,...", help="base plant changes")
+    p.add_argument("--noise", type=float, metavar="STD", default=0.0, help="base sensor noise")
+    p.add_argument("--plant", choices=("mujoco", "model"), default="mujoco")
+    p.add_argument("--rotor-limits", choices=("on", "off"), default="on")
+    p.add_argument("--sim-duration", type=_positive_float, metavar="S", help="simulate S s")
+    p.add_argument("--tol", type=_positive_float, default=0.005, metavar="M")
+    p.add_argument("--tol-window", type=_positive_float, default=5.0, metavar="S")
+    p.add_argument("--out", metavar="DIR", help="output folder (default runs/tune-<controller>)")
+    p.add_argument("--jobs", type=_positive_int, metavar="N",
+                   help="local process pool size (default: cores; 1: in this process)")  # fmt: skip
+    p.add_argument("--workers", type=_positive_int, metavar="N", help="a Dask LocalCluster")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler")
+    p.add_argument("--no-plots", action="store_true", help="no PNG plots")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no table")
+    p.set_defaults(func=_cmd_tune)
+
+
+def _tune_spec(args: argparse.Namespace):
+    from quadmj.campaign.spec import RunOptions, parse_axis
+    from quadmj.errors import InputError
+    from quadmj.tasks import load_overrides
+    from quadmj.tuning.space import default_space, load_space_file, parse_param
+    from quadmj.tuning.study import TuneSpec
+
+    overrides: dict = dict(load_overrides(args.config)) if args.config else {}
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--set expects KEY=VALUE, got {item!r}")
+        overrides[key.strip()] = value.strip()
+    space = load_space_file(args.space) if args.space else default_space(args.controller)
+    space = space.with_params([parse_param(t) for t in args.param or ()])
+    run = RunOptions(
+        plant=args.plant,
+        rotor_limits=args.rotor_limits == "on",
+        sim_duration=args.sim_duration,
+        tol=args.tol,
+        tol_window=args.tol_window,
+    )
+    return TuneSpec(
+        task=args.task, controller=args.controller,
+        axes=tuple(parse_axis(v) for v in args.vary or ()),
+        train_samples=args.train_samples, val_samples=args.val_samples, seed=args.seed,
+        val_seed=args.val_seed, perturb=args.perturb, mismatch=args.mismatch or "",
+        noise=args.noise, run=run, overrides=overrides, space=space, sampler=args.sampler,
+        pruner=args.pruner, batch=args.batch,
+    )  # fmt: skip
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from quadmj.campaign.executors import make_executor
+    from quadmj.tuning.study import InProcess, tune
+
+    spec = _tune_spec(args)
+    out = args.out or f"runs/tune-{spec.controller}"
+    if args.jobs == 1 and not (args.workers or args.scheduler):
+        executor = InProcess()
+    else:
+        executor = make_executor(jobs=args.jobs, workers=args.workers, scheduler=args.scheduler)
+    if not args.quiet and not args.json:
+        print(f"tune {spec.describe()} on the {executor.describe()} -> {out}", file=sys.stderr)
+    try:
+        result = tune(
+            spec, out, trials=args.trials, storage=args.storage, study_name=args.study_name,
+            executor=executor, progress=_show_progress(args), plots=not args.no_plots,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        print("quadmj tune: interrupted; finished trials are in the study, run the same command "
+              "to resume", file=sys.stderr)  # fmt: skip
+        return 130
+    s = result.summary
+    if args.json:
+        print(json.dumps(_jsonable(s), indent=2))
+    elif not args.quiet:
+        t, w = s["trials"], s["wall_s"]
+        print(
+            f"{t['total']} trials ({t['ran_now']} now; {t['complete']} complete, {t['pruned']} "
+            f"pruned, {t['fail']} failed), best #{s['best_trial']}; study {w['study_now']:.1f} s "
+            f"now, validation {w['validation']:.1f} s"
+        )
+        rows = [
+            (name, f"score {v['score']:.4g}; tracked {v['success_rate']:.0%}; RMS error p90 "
+                   f"{_mm(v['error_p90'])}; effort {v['effort'] * 1e3:.1f} mN")
+            for name, v in (("start", s["baseline"]), ("tuned", s["tuned"]))
+        ]  # fmt: skip
+        imp = s["improvement"]
+        rows.append(("held-out", "improvement " + ("n/a" if imp is None else f"{imp:+.1%}")))
+        _print_table(rows)
+        print("tuned weights:")
+        _print_table([(k, str(v)) for k, v in s["tuned_weights"].items()])
+        print("files:")
+        _print_table([(k, str(v)) for k, v in result.files.items()])
     return EXIT_OK
 
 
