@@ -60,7 +60,8 @@ def test_resume_keeps_earlier_trials_and_other_spec_is_refused(tmp_path):
     tune(spec, tmp_path, trials=2, executor=InProcess(), plots=False)
     url = f"sqlite:///{tmp_path / 'study.sqlite'}"
     before = optuna.load_study(study_name="quadmj-tune", storage=url).trials
-    res = tune(spec, tmp_path, trials=3, executor=InProcess(), plots=False)
+    # resumed through --storage URL pointing at the same database
+    res = tune(spec, tmp_path, trials=3, storage=url, executor=InProcess(), plots=False)
     after = optuna.load_study(study_name="quadmj-tune", storage=url).trials
     assert res.ran_trials == 1 and len(after) == 3
     for a, b in zip(before, after):

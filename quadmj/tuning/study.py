@@ -373,9 +373,12 @@ def tune(
 
     probe = _load_study(spec, rdb, study_name, None, None)
     done0 = _finished(probe)
-    # a resumed (or a second, concurrent) process draws other random numbers than the first
-    salt = f"{spec.seed}:{done0}:{os.getpid() if storage else 0}"
-    seed = int(hashlib.sha256(salt.encode()).hexdigest()[:8], 16) if done0 or storage else spec.seed
+    # A resumed process, or a second one on the same study, seeds its sampler from the
+    # trials already there (running ones too) and its pid: it does not repeat the draws
+    # of the first. A fresh study is seeded by spec.seed alone (reproducible).
+    existing = len(probe.trials)
+    salt = f"{spec.seed}:{existing}:{os.getpid()}"
+    seed = int(hashlib.sha256(salt.encode()).hexdigest()[:8], 16) if existing else spec.seed
     study = _load_study(spec, rdb, study_name, _sampler(spec, seed, start_values), _pruner(spec))
     if not study.trials:
         study.enqueue_trial(start_values, user_attrs={"start": True}, skip_if_exists=True)
