@@ -45,3 +45,21 @@ def test_lqr_ignores_terminal_scale_and_explicit_horizon_conflicts():
             get_task("2", {"tracking.horizon": "12"}),
             TrackSettings(controller="mpc", ics=(), mpc=MPCSettings(horizon=8)),
         )
+
+
+def test_sweep_specs_take_tracking_tables(tmp_path):
+    """A [tracking] table in --config, and [set.tracking] in a campaign TOML, reach the
+    campaign's designs."""
+    from quadmj.campaign.evaluate import prepare_all
+    from quadmj.campaign.spec import CampaignSpec, load_spec_file
+    from quadmj.tasks import load_overrides
+
+    cfg = tmp_path / "w.toml"
+    cfg.write_text("[tracking]\nQ = [1, 2, 3, 4, 5, 6, 7, 8]\nR = [1, 3]\nQi = [10, 20]\n")
+    spec = CampaignSpec(controllers=("lqr",), samples=1, overrides=load_overrides(cfg))
+    w = prepare_all(spec)["lqr"].design.weights
+    assert (w.Q, w.R, w.Qi) == ((1, 2, 3, 4, 5, 6, 7, 8), (1, 3), (10, 20))
+    camp = tmp_path / "c.toml"
+    camp.write_text('controllers = "lqr"\nsamples = 1\n[set.tracking]\nQi = [10, 20]\n')
+    spec2, _ = load_spec_file(camp)
+    assert spec2.task_object().tracking.Qi == (10.0, 20.0)
