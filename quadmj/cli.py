@@ -27,6 +27,10 @@ class _Parser(argparse.ArgumentParser):
 def _cmd_check_model(args: argparse.Namespace) -> int:
     from quadmj.checkmodel import check_model
 
+    if args.model is not None:
+        from quadmj.files import load_mjcf
+
+        load_mjcf(args.model)  # a bad file: one line naming it
     result = check_model(args.model, samples=args.samples, seed=args.seed)
     if args.json:
         print(json.dumps(result.to_dict(), indent=2))
@@ -41,7 +45,13 @@ def _task_from_args(args: argparse.Namespace):
 
     overrides: dict = {}
     if getattr(args, "config", None):
+        from quadmj.errors import InputError
+
         overrides.update(load_overrides(args.config))
+        try:  # the file's own settings, checked first so that errors name it
+            get_task(args.task).override(overrides)
+        except InputError as exc:
+            raise InputError(f"{args.config}: {exc}") from None
     for item in getattr(args, "set", None) or []:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
@@ -115,9 +125,20 @@ def _track_settings(args: argparse.Namespace):
         mismatch=Mismatch.parse(args.mismatch),
         noise_std=args.noise,
         seed=args.seed,
+        sensors=args.sensors,
+        estimator=args.estimator,
+        sensor_noise=args.sensor_noise,
+        process_noise=args.process_noise,
         disturbances=tuple(args.disturb or ()),
     )
-    mpc = MPCSettings(horizon=args.horizon, weights=args.mpc_weights)
+    mpc = MPCSettings(
+        horizon=args.horizon,
+        weights=args.mpc_weights,
+        qp=args.qp,
+        bounds=args.mpc_bounds,
+        budget_ms=args.qp_budget,
+        relinearize=args.relinearize,
+    )
     ics = () if args.no_ics else (tuple(args.ic) if args.ic else DEFAULT_ICS)
     return TrackSettings(
         controller=args.controller,
@@ -149,10 +170,36 @@ def _video_options(args: argparse.Namespace):
         camera=args.camera,
         shadows=args.shadows,
         inset=not args.no_inset,
+        speed=args.speed,
+        window=args.window,
     )
 
 
+def _window(text: str) -> tuple[float, float]:
+    """``T0:T1`` [s] -> (T0, T1)."""
+    a, sep, b = text.partition(":")
+    try:
+        window = (float(a), float(b))
+    except ValueError:
+        window = ()
+    if not sep or len(window) != 2 or not window[0] < window[1]:
+        raise argparse.ArgumentTypeError(f"expected T0:T1 in seconds with T0 < T1, got {text!r}")
+    return window
+
+
 def _add_video_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--speed",
+        type=_positive_float,
+        default=1.0,
+        help="playback speed: 2 plays 2 s of flight per second of video (default 1)",
+    )
+    p.add_argument(
+        "--window",
+        type=_window,
+        metavar="T0:T1",
+        help="film only the flight between T0 and T1 seconds, e.g. 8:20",
+    )
     p.add_argument(
         "--size",
         type=_size,
@@ -186,7 +233,12 @@ def _cmd_render(args: argparse.Namespace) -> int:
     options = _video_options(args)
     out = args.out or str(pathlib.Path(args.files[0]).with_suffix(".mp4"))
     path = render_files(
-        args.files, out, options=options, model_path=args.model, progress=_show_progress(args)
+        args.files,
+        out,
+        options=options,
+        model_path=args.model,
+        progress=_show_progress(args),
+        labels=args.label,
     )
     if not args.quiet:
         kind = "side-by-side video" if len(args.files) > 1 else "video"
@@ -258,13 +310,29 @@ def _print_track_table(run, summary: dict) -> None:
             f"{summary['real_time_factor']:.0f}x real time",
         ),
     ]
+    if "estimation" in m:  # output feedback
+        est = m["estimation"]
+        text = (
+            f"{est['sensor_set']}, {est['estimator']}: rms xp {est['rms']['xp'] * 1e3:.2f} mm, "
+            f"alpha {est['rms']['alpha'] * 1e3:.2f} mrad"
+        )
+        if "nees" in est:
+            lo, hi = est["nees"]["bounds"]
+            text += (
+                f"; NEES {est['nees']['mean']:.3g} ({est['nees']['verdict']}, "
+                f"[{lo:.2f}, {hi:.2f}]); {est['step_time_us']['p50']:.1f} us/step"
+            )
+        rows.append(("estimation", text))
     if "solve_time_ms" in m:
-        s_ = m["solve_time_ms"]
+        s_ = m.get("qp_time_ms", m["solve_time_ms"])  # update + solve on the wall clock
         rows.append(
             (
-                "MPC solve",
-                f"p50 {s_['p50']:.3f} ms, p99 {s_['p99']:.3f} ms, max {s_['max']:.2f} ms; "
-                f"{v.qp_failures} failed QPs, {v.deadline_misses} deadline misses",
+                f"MPC QP ({run.settings.mpc.qp})",
+                f"p50 {s_['p50']:.3f} ms, p99 {s_['p99']:.3f} ms, max {s_['max']:.2f} ms "
+                f"(update + solve; the solver's own p50 {m['solve_time_ms']['p50']:.3f} ms); "
+                f"{v.qp_failures} failed QPs, {m.get('budget_overruns', 0)} over the "
+                f"{m.get('budget_ms', float('nan')):g} ms budget, "
+                f"{v.deadline_misses} deadline misses",
             )
         )
     opt_limits = summary["optimum_rotor_limits"]
@@ -331,12 +399,15 @@ def _jsonable(data):
 TASK_NAMES = ("1", "2", "doubles")
 
 
-def _add_task_options(p: argparse.ArgumentParser) -> None:
+def _add_task_options(p: argparse.ArgumentParser, *, default_task: str | None = None) -> None:
+    """--task (required unless ``default_task``) and the task-setting options."""
     p.add_argument(
         "--task",
-        required=True,
+        required=default_task is None,
+        default=default_task,
         metavar="TASK",
-        help="task: 1 (step), 2 (smooth) or doubles (double S)",
+        help="task: 1 (step), 2 (smooth) or doubles (double S)"
+        + (f" (default {default_task})" if default_task else ""),
     )
     p.add_argument(
         "--set",
@@ -454,12 +525,7 @@ def _build_parser() -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    _add_task_options(p)
-    p.set_defaults(task="2")
-    for action in p._actions:
-        if action.dest == "task":
-            action.required = False
-            action.help += " (default 2)"
+    _add_task_options(p, default_task="2")
     p.add_argument(
         "--controller",
         choices=("lqr", "mpc"),
@@ -493,6 +559,30 @@ def _build_parser() -> argparse.ArgumentParser:
         help="Gaussian sensor noise std on every state (default 0)",
     )
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    # Output feedback (quadmj.sensors, quadmj.estimation).
+    p.add_argument(
+        "--sensors",
+        choices=("full", "pose+encoder", "pose+imu"),
+        help="measure with these sensors and control the estimate (default: the true state)",
+    )
+    p.add_argument(
+        "--estimator",
+        choices=("ekf", "iekf", "none"),
+        default="ekf",
+        help="state estimator for --sensors (default ekf; iekf: iterated EKF; none only with full)",
+    )
+    p.add_argument(
+        "--sensor-noise",
+        metavar="NAME=VALUE,...",
+        help="sensor noise stds: position, pitch, encoder, accel, gyro, accel_bias, "
+        "gyro_bias, velocity, rate, scale (x defaults); 'off' for none",
+    )
+    p.add_argument(
+        "--process-noise",
+        metavar="NAME=VALUE,...",
+        help="EKF process noise stds: force_sum, force_diff, accel_x, accel_y, "
+        "accel_alpha, accel_theta",
+    )
     p.add_argument(
         "--disturb",
         action="append",
@@ -549,6 +639,34 @@ def _build_parser() -> argparse.ArgumentParser:
         "report's Q = I, R = 0.5 I, QT = 10 I",
     )
     p.add_argument(
+        "--qp",
+        choices=("daqp", "osqp"),
+        default="daqp",
+        help="MPC QP back end: DAQP on the QP condensed to the inputs (default) or OSQP "
+        "on the sparse QP",
+    )
+    p.add_argument(
+        "--mpc-bounds",
+        choices=("rotor", "report"),
+        default="rotor",
+        help="MPC input bounds: each rotor in [0, F_max] (default) or the report's "
+        "|Fs| <= 10, |Fd| <= 0.5",
+    )
+    p.add_argument(
+        "--relinearize",
+        action="store_true",
+        help="MPC (DAQP): linearize about the previous predicted trajectory at every step "
+        "(real-time iteration) instead of the optimal one",
+    )
+    p.add_argument(
+        "--qp-budget",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="MPC time budget per QP in ms (default half the control period); a QP over "
+        "it is not used (the previous plan, shifted)",
+    )
+    p.add_argument(
         "--ic",
         action="append",
         metavar="NAME=VALUE,...",
@@ -599,6 +717,12 @@ def _build_parser() -> argparse.ArgumentParser:
         "--out", metavar="FILE.mp4", help="video path (default: FILE.mp4 beside the first file)"
     )
     p.add_argument("--model", metavar="FILE.xml", help="film with this MJCF instead")
+    p.add_argument(
+        "--label",
+        action="append",
+        metavar="TEXT",
+        help="caption of each file's panel, in order (repeat once per file)",
+    )
     _add_video_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar, no message")
     p.add_argument("--json", action="store_true", help=argparse.SUPPRESS)

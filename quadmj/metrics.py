@@ -93,6 +93,10 @@ def tracking_metrics(
     if u_min is not None and u_max is not None and len(cl.u):
         lo, hi = np.asarray(u_min, float), np.asarray(u_max, float)
         out["max_input_violation"] = float(np.max(np.maximum(np.maximum(lo - cl.u, cl.u - hi), 0)))
+    if getattr(cl, "x_est", None) is not None:  # output feedback (quadmj.estimation)
+        from quadmj.estimation import estimation_metrics
+
+        out["estimation"] = estimation_metrics(cl, after=after)
     st = cl.controller_stats
     if "solve_time_ms" in st:
         out["solve_time_ms"] = percentiles(st["solve_time_ms"])
@@ -101,4 +105,10 @@ def tracking_metrics(
         out["qp_failures"] = [{"step": int(k), "status": s} for k, s in st["failures"]]
         out["fallbacks"] = int(st["fallbacks"])
         out["clipped_input_violation"] = float(st["clipped"])
+        if "qp_time_ms" in st:  # MPC back ends: update + solve on the wall clock, budget
+            out["qp"] = st["qp"]
+            out["qp_time_ms"] = percentiles(st["qp_time_ms"])
+            out["budget_ms"] = float(st["budget_ms"])
+            out["budget_overruns"] = int(st["budget_overruns"])
+            out["deadline_misses"] = int(st["deadline_misses"])
     return out

@@ -21,12 +21,16 @@ the analytic model, runs it closed loop on the plant and writes
                    dt []; controller, plant, status, task (strings); mismatch (JSON of
                    the plant's ``Mismatch``) and model_path (the MJCF, '' for the shipped
                    twin), so that ``quadmj render`` films the same model; ic_labels [n],
-                   ic_errors [n, N+1, 8] the errors x - x* of the extra initial conditions
+                   ic_errors [n, N+1, 8] the errors x - x* of the extra initial conditions;
+                   with sensors: y [N+1, m] measurements, sensor_channels [m], sensor_set,
+                   estimator, x_est [N+1, 8] estimates (what the controller read),
+                   est_std [N+1, 8] their standard deviations, nis [N+1]
   summary.json     controller, plant, status, final_error, max_error, rms_error [m]
                    (position error), the other metrics (``quadmj.metrics``), for MPC
                    solve_time_ms {p50, p99, max} and OSQP iterations, the scenario, the
                    optimization's cost and time, and every initial condition's metrics
   tracking.png, tracking_errors.png, inputs.png   (``plots=True``)
+  estimation.png   with sensors (``Scenario.sensors``): true vs estimated states
   the video (``video=``, see ``quadmj.render``)
 
 Every file is written atomically (``quadmj.io``).
@@ -169,13 +173,12 @@ def optimize(
             changes["armijo_samples"] = 41
         if changes:
             task = dataclasses.replace(task, newton=task.newton.replace(**changes))
-    if out_dir is not None:
-        out = ensure_dir(out_dir)
     problem, result = solve_task(task, progress=progress)
     files: dict[str, pathlib.Path] = {}
     run = OptimizeRun(task, problem, result, files)
     if out_dir is None:
         return run
+    out = ensure_dir(out_dir)  # only now: nothing is created for a run that never starts
     files["trajectory"] = save_npz(out / "trajectory.npz", trajectory_arrays(problem, result))
     if plots:
         files.update(write_optimize_plots(out, problem, result))
@@ -224,19 +227,13 @@ def write_optimize_plots(out: pathlib.Path, problem: Problem, result: NewtonResu
             ref.x,
             ref.u,
             title=f"Task {name}: optimal trajectory (J* = {result.cost:.6f})",
+            iterates=result.iterates,
+            iterates_path=out / "iterations.png" if result.iterates else None,
+            iterates_title=f"Task {name}: intermediate trajectories",
         )
     }
     if result.iterates:
-        files["iterations_plot"] = plots.plot_trajectory(
-            out / "iterations.png",
-            ref.t,
-            result.x,
-            result.u,
-            ref.x,
-            ref.u,
-            iterates=result.iterates,
-            title=f"Task {name}: intermediate trajectories",
-        )
+        files["iterations_plot"] = out / "iterations.png"
     if result.armijo_profiles:
         files["armijo_plot"] = plots.plot_armijo(out / "armijo.png", result.armijo_profiles)
     files["convergence_plot"] = plots.plot_convergence(
@@ -445,6 +442,12 @@ class TrackRun:
             ],
             "files": {k: str(v) for k, v in self.files.items()},
         }
+        if "estimation" in m:
+            out["sensors"] = self.settings.scenario.sensors
+            out["estimator"] = self.settings.scenario.estimator
+            out["sensor_noise"] = self.settings.scenario.sensor_noise.to_dict()
+            out["process_noise"] = self.settings.scenario.process_noise.to_dict()
+            out["estimation"] = m["estimation"]
         if "solve_time_ms" in m:
             out["solve_time_ms"] = m["solve_time_ms"]
             out["osqp_iterations"] = m["osqp_iterations"]
@@ -627,6 +630,7 @@ def simulate(prepared: Prepared, scenario=None, *, steps: int | None = None, pro
     """One closed-loop run of ``scenario`` (default: the settings' own) on ``prepared``:
     a fresh plant and controller, the loop, its metrics and verdict (``ScenarioResult``).
     ``progress(k, total)`` is called as the loop advances."""
+    from quadmj.estimation import make_output_feedback
     from quadmj.metrics import tracking_metrics
     from quadmj.sim import run_closed_loop
     from quadmj.verdict import judge
@@ -645,6 +649,7 @@ def simulate(prepared: Prepared, scenario=None, *, steps: int | None = None, pro
         noise_std=scenario.noise_std,
         seed=scenario.seed,
         progress=progress,
+        **make_output_feedback(scenario, dt=task.dt, params=task.params),
     )
     box = dict(x_min=st.mpc.x_min, x_max=st.mpc.x_max)
     metrics = tracking_metrics(cl, **box, u_min=st.mpc.u_min, u_max=st.mpc.u_max)
@@ -675,9 +680,15 @@ def track(
     import time
 
     settings = settings or TrackSettings()
-    out = ensure_dir(out_dir) if out_dir is not None else None
+    if settings.model_path is not None:  # every input checked before any output exists
+        from quadmj.files import load_mjcf
+
+        load_mjcf(settings.model_path)
+    if video is not None and video_path is not None:
+        _check_video_path(video_path)
     prepared = prepare(task, settings, progress=progress)
     timings = dict(prepared.timings)
+    out = ensure_dir(out_dir) if out_dir is not None else None
 
     def run(scenario, bar_desc):
         bar = progress_bar(progress, desc=bar_desc, total=prepared.steps, unit="step")
@@ -746,7 +757,18 @@ def closed_loop_arrays(run: TrackRun) -> dict[str, np.ndarray]:
 
     cl, st = run.closed_loop, run.settings
     n = len(cl.t)
-    return {
+    extra = {}
+    if cl.x_est is not None:  # output feedback: the measurements and the estimates
+        extra = {
+            "y": cl.y,
+            "x_est": cl.x_est,
+            "est_std": cl.est_std,
+            "nis": cl.nis,
+            "sensor_set": np.array(cl.sensor_set),
+            "sensor_channels": np.array(cl.sensor_channels),
+            "estimator": np.array(cl.estimator),
+        }
+    return extra | {
         "t": cl.t,
         "x": cl.x,
         "u": cl.u,
@@ -774,7 +796,7 @@ def closed_loop_arrays(run: TrackRun) -> dict[str, np.ndarray]:
 
 
 def _labels(controller: str, plant: str, settings: TrackSettings | None = None) -> dict:
-    names = {"lqr": "TV-LQR", "lqr-plain": "TV-LQR (plain)", "mpc": "MPC (OSQP)"}
+    names = {"lqr": "TV-LQR", "lqr-plain": "TV-LQR (plain)", "mpc": "MPC"}
     labels = {
         "controller": names.get(controller, controller),
         "plant": "MuJoCo" if plant == "mujoco" else "Euler model",
@@ -803,6 +825,8 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
             model=plant_model,
             x_ref=hold_last(run.problem.reference.x, n),
             x_opt=cl.x_opt,
+            u=cl.u,
+            rotor_max=cl.rotor_max,
             labels={
                 **_labels(cl.controller, cl.plant, run.settings),
                 "verdict": run.verdict.verdict,
@@ -814,47 +838,44 @@ def render_run(path, run: TrackRun, *, plant_model=None, options=None, progress:
         bar.close()
 
 
-def render_files(paths, out, *, options=None, model_path=None, progress: bool = False):
-    """A video of saved closed loops (``closed_loop.npz`` files): one file gives one panel,
-    several give a side-by-side video (e.g. LQR | MPC, nominal | mismatched plant). Each
-    panel uses the model its run was simulated in (the recorded MJCF and mismatch), unless
-    ``model_path`` is given."""
+def render_files(paths, out, *, options=None, model_path=None, progress: bool = False, labels=None):
+    """A video of saved runs (``closed_loop.npz`` of track, ``trajectory.npz`` of optimize):
+    one file gives one panel, several give a side-by-side video (e.g. LQR | MPC, nominal |
+    mismatched plant). Each panel uses the model its run was simulated in (the recorded MJCF
+    and mismatch), unless ``model_path`` is given, and is captioned from its run: controller,
+    plant, mismatch, and the verdict of the ``summary.json`` beside it; an optimal trajectory
+    is labelled as such. ``labels``: one caption per file (shown as "run")."""
     from quadmj import render
     from quadmj.errors import InputError
+    from quadmj.files import load_mjcf, load_npz
+    from quadmj.render.options import check_flight
     from quadmj.twin import load_model
     from quadmj.variants import Mismatch, make_variant
 
+    if model_path is not None:
+        load_mjcf(model_path)
+    if labels is not None and len(labels) != len(paths):
+        raise InputError(f"give one --label per file: {len(labels)} labels for {len(paths)} files")
     runs = []
-    for p in paths:
-        p = pathlib.Path(p)
-        if not p.is_file():
-            raise InputError(f"closed-loop file not found: {p}")
+    for i, p in enumerate(paths):
+        what = "a closed_loop.npz (quadmj track) or trajectory.npz (quadmj optimize)"
+        data = load_npz(p, what, required=("t", "x"))
+        check_flight(data["x"], data["t"], data.get("x_ref"), data.get("x_opt"), where=str(p))
         try:
-            with np.load(p) as z:
-                data = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
-            raise InputError(f"cannot read {p} as a .npz file: {exc}") from None
-        missing = [k for k in ("t", "x") if k not in data]
-        if missing:
-            raise InputError(
-                f"{p} has no {', '.join(missing)} array (expected the "
-                "closed_loop.npz written by quadmj track)"
-            )
-        mm = Mismatch()
-        if "mismatch" in data:
-            mm = Mismatch(**json.loads(str(data["mismatch"])))
+            mm = Mismatch(**json.loads(str(data["mismatch"]))) if "mismatch" in data else Mismatch()
+        except (ValueError, TypeError) as exc:
+            raise InputError(f"{p}: its mismatch record is not a Mismatch ({exc})") from None
         recorded = str(data["model_path"]) if "model_path" in data else ""
         mpath = model_path or (recorded or None)
         model = make_variant(mm, path=mpath) if not mm.is_nominal else load_model(mpath)
-        controller = str(data.get("controller", "")) or "closed loop"
-        plant = str(data.get("plant", "")) or "mujoco"
         runs.append(
             {
                 "x": data["x"],
                 "t": data["t"],
                 "x_ref": data.get("x_ref"),
                 "x_opt": data.get("x_opt"),
-                "labels": _labels(controller, plant),
+                "u": data.get("u") if data.get("u") is not None and len(data["u"]) else None,
+                "labels": _file_labels(p, data, mm, None if labels is None else labels[i]),
                 "model": model,
             }
         )
@@ -872,6 +893,7 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
                 model=r["model"],
                 x_ref=r["x_ref"],
                 x_opt=r["x_opt"],
+                u=r["u"],
                 labels=r["labels"],
                 options=options,
                 progress=tick if progress else None,
@@ -881,6 +903,42 @@ def render_files(paths, out, *, options=None, model_path=None, progress: bool = 
         )
     finally:
         bar.close()
+
+
+def _file_labels(path, data: dict, mismatch, caption: str | None) -> dict:
+    """The captions of a saved run: ``caption``, controller, plant, mismatch and verdict (of
+    the summary.json beside it), or "optimal (Newton)" for an optimize trajectory."""
+    labels = {"run": caption} if caption else {}
+    if "controller" not in data and "cost" in data:  # trajectory.npz of quadmj optimize
+        task = str(data.get("task", "")) or "?"
+        labels.update(
+            trajectory=f"optimal (Newton), task {task}", cost=f"{float(data['cost']):.6g}"
+        )
+        return labels
+    controller = str(data.get("controller", "")) or "closed loop"
+    plant = str(data.get("plant", "")) or "mujoco"
+    labels.update(_labels(controller, plant))
+    if not mismatch.is_nominal:
+        labels["mismatch"] = mismatch.describe()
+    summary = pathlib.Path(path).with_name("summary.json")
+    try:
+        verdict = json.loads(summary.read_text()).get("verdict") if summary.is_file() else None
+    except (OSError, ValueError):
+        verdict = None  # an unreadable summary only loses the caption
+    if verdict:
+        labels["verdict"] = str(verdict)
+    return labels
+
+
+def _check_video_path(path) -> None:
+    """The video's path must name an .mp4 file (checked before the run, not after it)."""
+    from quadmj.errors import InputError
+
+    p = pathlib.Path(path)
+    if p.suffix.lower() != ".mp4":
+        raise InputError(f"the video path must end in .mp4 (H.264 in MP4), got {str(p)!r}")
+    if p.is_dir():
+        raise InputError(f"the video path {str(p)!r} is a directory; expected a .mp4 file")
 
 
 class RunFailed(RuntimeError):
@@ -905,7 +963,7 @@ def write_track_plots(out: pathlib.Path, run: TrackRun) -> dict[str, pathlib.Pat
     bounds = (None, None)
     if st.controller == "mpc" and getattr(st.mpc, "bounds", "report") == "report":
         bounds = (st.mpc.u_min, st.mpc.u_max)
-    return {
+    files = {
         "tracking_plot": plots.plot_tracking(
             out / "tracking.png",
             cl.t,
@@ -935,3 +993,23 @@ def write_track_plots(out: pathlib.Path, run: TrackRun) -> dict[str, pathlib.Pat
             + (" (with the MPC's bounds)" if bounds[0] is not None else ""),
         ),
     }
+    if "qp_time_ms" in cl.controller_stats:  # MPC: QP time per step vs budget and period
+        from quadmj.mpc.plots import plot_solve_times
+
+        files["solve_times_plot"] = plot_solve_times(
+            out / "solve_times.png",
+            {f"MPC ({cl.controller_stats['qp']})": cl.controller_stats},
+            dt=run.task.dt,
+            title=f"Task {run.task.name}: {label}, QP time per step",
+        )
+    if cl.x_est is not None:  # output feedback
+        files["estimation_plot"] = plots.plot_estimation(
+            out / "estimation.png",
+            cl.t,
+            cl.x,
+            cl.x_est,
+            cl.est_std if cl.estimator != "none" else None,
+            title=f"Task {run.task.name}: {label}, {cl.sensor_set} sensors, "
+            f"{cl.estimator.upper()} estimate vs true state",
+        )
+    return files

@@ -24,10 +24,13 @@ to the end); whether it *tracked* is ``quadmj.verdict``'s to say.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from collections.abc import Mapping
+from typing import Any
 
 import mujoco
+import numba
 import numpy as np
 
 from quadmj.errors import InputError
@@ -67,18 +70,29 @@ class ModelPlant:
         self._p = self.params.as_array()
         self._buf = np.empty((2, NX))
         self.x = np.zeros(NX)
+        self.u_last = np.zeros(2)
 
     def reset(self, x0) -> None:
         self.x = np.array(x0, dtype=float)
+        self.u_last = np.zeros(2)
 
     def step(self, u) -> np.ndarray:
         u = clip_rotors(u, self.rotor_max)
         rollout_into(self.x, u[None], self._p, self.dt, self._buf)
         self.x = self._buf[1].copy()
+        self.u_last = np.array(u, dtype=float)
         return u
 
     def state(self) -> np.ndarray:
         return self.x.copy()
+
+    def sensor_readings(self, *, state: bool = True, imu: bool = True) -> np.ndarray:
+        """The clean raw sensor channels [15] (``quadmj.sensors``) computed analytically,
+        under the last applied input (zero before the first step, as in MuJoCo); every
+        channel always (``state``, ``imu`` are for the MuJoCo plant's speed)."""
+        from quadmj.sensors import raw_channels
+
+        return raw_channels(self.x, self.u_last, params=self.params)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -251,13 +265,31 @@ class MujocoPlant:
                 body = self._bodies[dist.body]
                 xfrc[body, 0] += fx
                 xfrc[body, 2] += fy
-        self.map.set_input(self.data, u)
+        applied = self.map.apply(self.data, u)
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
         self.t += self.dt
-        return self.map.applied_input(u)
+        return applied
 
     def state(self) -> np.ndarray:
         return self.map.state(self.data)
+
+    def sensor_readings(self, *, state: bool = True, imu: bool = True) -> np.ndarray:
+        """The clean raw sensor channels [15] from the MJCF's sensors (``quadmj.sensors``,
+        resolved by name on first use), recomputed at the current state (after
+        ``mj_step`` the sensordata belongs to the start of the last substep): by
+        ``mj_forward``, or with ``imu=False`` by the position stage only (kinematics and
+        position sensors: the IMU channels are then stale); ``state=False`` leaves the
+        state channels (the ``full`` set's) at 0."""
+        if getattr(self, "sensor_map", None) is None:
+            from quadmj.sensors import SensorMap
+
+            self.sensor_map = SensorMap(self.model, self.map)
+        if imu:
+            mujoco.mj_forward(self.model, self.data)
+        else:
+            mujoco.mj_kinematics(self.model, self.data)
+            mujoco.mj_sensorPos(self.model, self.data)
+        return self.sensor_map.read(self.data, state=state)
 
 
 def parse_perturbation(spec: str | Mapping[str, float] | None) -> dict[str, float]:
@@ -299,8 +331,22 @@ class Scenario:
     noise_std: float | tuple[float, ...] = 0.0
     seed: int = 0
     disturbances: tuple[Disturbance, ...] = ()
+    # Output feedback (``quadmj.sensors``, ``quadmj.estimation``): sensors None reads the
+    # true state (+ noise_std); else a sensor set read through an estimator ("ekf", or
+    # "none" for "full"), with its SensorNoise and the filter's ProcessNoise.
+    sensors: str | None = None
+    estimator: str = "ekf"
+    sensor_noise: Any = None
+    process_noise: Any = None
 
     def __post_init__(self) -> None:
+        from quadmj.estimation import ProcessNoise, check_output_feedback
+        from quadmj.sensors import SensorNoise
+
+        sensors, _ = check_output_feedback(self.sensors, self.estimator)
+        object.__setattr__(self, "sensors", sensors)
+        object.__setattr__(self, "sensor_noise", SensorNoise.parse(self.sensor_noise))
+        object.__setattr__(self, "process_noise", ProcessNoise.parse(self.process_noise))
         object.__setattr__(self, "perturb", parse_perturbation(self.perturb))
         dists = tuple(Disturbance.parse(d) if isinstance(d, str) else d for d in self.disturbances)
         if not all(isinstance(d, Disturbance) for d in dists):
@@ -323,6 +369,8 @@ class Scenario:
         if np.any(np.asarray(self.noise_std) > 0):
             parts.append(f"noise {self.noise_std}")
         parts.extend(d.describe() for d in self.disturbances)
+        if self.sensors is not None:
+            parts.append(f"sensors {self.sensors} ({self.estimator})")
         return "; ".join(parts)
 
 
@@ -355,6 +403,18 @@ class ClosedLoop:
     u_cmd: np.ndarray | None = None
     rotor_max: float | None = None
     weight: float | None = None
+    # Output feedback (``quadmj.estimation.OutputFeedback.arrays``; None without sensors):
+    # y [N+1, m] measurements, x_est [N+1, 8] estimates (what the controller read),
+    # est_std [N+1, 8], P [N+1, 8, 8], nis [N+1].
+    y: np.ndarray | None = None
+    x_est: np.ndarray | None = None
+    est_std: np.ndarray | None = None
+    P: np.ndarray | None = None
+    nis: np.ndarray | None = None
+    sensor_set: str | None = None
+    sensor_channels: tuple = ()
+    estimator: str | None = None
+    estimator_stats: dict = dataclasses.field(default_factory=dict)
 
     @property
     def error(self) -> np.ndarray:
@@ -374,12 +434,17 @@ def run_closed_loop(
     seed: int = 0,
     divergence: Mapping[str, float] | None = None,
     progress=None,
+    sensors=None,
+    estimator=None,
 ) -> ClosedLoop:
     """Run ``controller`` on ``plant`` from x0 for ``steps`` control periods (default:
     the whole optimal trajectory, len(u_opt)). The run stops as "diverged" when the state
     is not finite or its error leaves ``divergence`` (default ``DIVERGENCE``: position
     error [m], |theta - theta*| [rad], any |x - x*|). ``progress(k, steps)`` is called
-    every 100 steps (for a progress bar)."""
+    every 100 steps (for a progress bar). ``sensors`` (``quadmj.sensors.Sensors``) and
+    ``estimator`` (e.g. ``quadmj.estimation.ExtendedKalmanFilter``, started at x_opt[0]):
+    the controller reads the estimate from the plant's measurements instead of the true
+    state (``noise_std`` is then unused)."""
     x_opt = np.asarray(x_opt, dtype=float)
     u_opt = np.asarray(u_opt, dtype=float)
     steps = len(u_opt) if steps is None else int(steps)
@@ -397,13 +462,19 @@ def run_closed_loop(
     last = len(x_opt) - 1
     plant.reset(x0)
     controller.reset()
+    fb = None
+    if sensors is not None:  # output feedback: measure, estimate, control the estimate
+        from quadmj.estimation import OutputFeedback
+
+        fb = OutputFeedback(sensors, estimator, steps)
+        fb.start(x_opt[0], seed)
     status, message, done = "ok", f"{steps} steps", steps
     t_wall = time.perf_counter()
     for k in range(steps):
         x = plant.state()
         X[k] = x
-        e = x - x_opt[k if k < last else last]
-        if not (e[0] * e[0] + e[1] * e[1] <= pos2 and abs(e[3]) <= th_max):  # NaN fails too
+        code = _leaves_bounds(x, x_opt[k if k < last else last], pos2, th_max, any_max)
+        if code == 1:  # the position or pitch bound (NaN fails it too)
             status, done = "diverged", k
             message = (
                 f"the plant state is not finite at step {k}"
@@ -412,14 +483,16 @@ def run_closed_loop(
                 f"m, theta {th_max:g} rad) at t = {k * plant.dt:g} s"
             )
             break
-        if np.max(np.abs(e)) > any_max:
+        if code == 2:
             status, done = "diverged", k
             message = f"a state error exceeds {any_max:g} at t = {k * plant.dt:g} s"
             break
         xm = x + std * rng.standard_normal(NX) if noisy else x
+        if fb is not None:  # the controller reads the estimate from the measurements
+            xm = fb.observe(k, plant, U[k - 1] if k else None)
         Xm[k] = xm
         u = controller(k, xm)
-        if not np.all(np.isfinite(u)):
+        if not (math.isfinite(u[0]) and math.isfinite(u[1])):
             status, message, done = "diverged", f"the controller gave {u} at step {k}", k
             break
         Uc[k] = u
@@ -428,7 +501,7 @@ def run_closed_loop(
             progress(k, steps)
     else:
         X[steps] = plant.state()
-        Xm[steps] = X[steps]
+        Xm[steps] = X[steps] if fb is None else fb.observe(steps, plant, U[steps - 1])
         if not np.all(np.isfinite(X[steps])):
             status, message = "diverged", "the plant state is not finite at the end"
     wall = time.perf_counter() - t_wall
@@ -454,7 +527,21 @@ def run_closed_loop(
         u_cmd=Uc[: n - 1],
         rotor_max=getattr(plant, "rotor_max", None),
         weight=getattr(plant, "weight", None),
+        **(fb.arrays(n) if fb is not None else {}),
     )
+
+
+@numba.njit(cache=True)
+def _leaves_bounds(x, x_ref, pos2, theta_max, any_max):  # pragma: no cover - compiled
+    """0 inside the divergence bounds; 1 beyond the position / pitch bound or not finite;
+    2 beyond the bound on every state error."""
+    ex, ey = x[0] - x_ref[0], x[1] - x_ref[1]
+    if not (ex * ex + ey * ey <= pos2 and abs(x[3] - x_ref[3]) <= theta_max):
+        return 1
+    for i in range(x.shape[0]):
+        if not abs(x[i] - x_ref[i]) <= any_max:
+            return 2
+    return 0
 
 
 def hold_last(a: np.ndarray, n: int) -> np.ndarray:

@@ -60,7 +60,10 @@ def test_optimize_json_and_exit_code_1_when_not_converged(tmp_path, capsys):
         (["optimize", "--task", "2", "--dt", "-0.01"], "dt must be a positive"),
         (["optimize", "--task", "2", "--set", "dt"], "--set expects KEY=VALUE"),
         (["optimize", "--task", "2", "--set", "Q=1,2"], "Q must be 8 finite numbers"),
-        (["optimize", "--task", "2", "--config", "/nonexistent.toml"], "config file not found"),
+        (
+            ["optimize", "--task", "2", "--config", "/nonexistent.toml"],
+            "no such file (expected a TOML",
+        ),
         (["optimize", "--task", "2", "--method", "magic"], "invalid choice"),
         (["optimize"], "the following arguments are required: --task"),
         (["frobnicate"], "invalid choice"),
@@ -186,7 +189,7 @@ def test_track_json_on_the_model_plant_with_a_mismatch(tmp_path, capsys):
         (["--perturb", "gamma=1"], "unknown state 'gamma'"),
         (["--mismatch", "mass=2"], "unknown mismatch 'mass'"),
         (["--mismatch", "wind=3"], "air_density > 0"),
-        (["--model", "/nonexistent/twin.xml"], "model file not found"),
+        (["--model", "/nonexistent/twin.xml"], "no such file"),
         (["--plant", "model", "--mismatch", "air_density=1.2"], "only in the MuJoCo plant"),
         (["--size", "640"], "WIDTHxHEIGHT"),
         (["--dt", "0"], "dt must be a positive"),
@@ -337,8 +340,8 @@ def test_track_without_opengl_carries_on(tmp_path, monkeypatch, capsys):
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["render", "/nonexistent/closed_loop.npz"], "closed-loop file not found"),
-        (["render", "BAD"], "cannot read"),
+        (["render", "/nonexistent/closed_loop.npz"], "no such file"),
+        (["render", "BAD"], "cannot be read as an .npz archive"),
         (["render", "EMPTY"], "has no t, x array"),
         (["render", "GOOD", "--size", "161x120"], "even numbers"),
     ],
