@@ -535,7 +535,6 @@ def prepare(task: Task, settings: TrackSettings | None = None, *, progress: bool
         terminal=settings.terminal,
         pad=settings.mpc.horizon,
     )
-    design = _scale_terminal(task, settings, design)
     timings["design"] = time.perf_counter() - t0
     steps = len(opt.u)
     if settings.duration is not None:
@@ -565,8 +564,10 @@ def prepare(task: Task, settings: TrackSettings | None = None, *, progress: bool
 
 def _with_mpc_horizon(task: Task, settings: TrackSettings) -> TrackSettings:
     """``settings`` with the MPC horizon of ``task.tracking.horizon`` (the design is padded
-    by it). An explicit ``MPCSettings(horizon=...)`` that differs from the default (20)
-    wins; both given and different: InputError."""
+    by it) and its ``terminal_scale`` (``MPCSettings.terminal_scale``: the MPC's terminal
+    weight over the LQR cost-to-go; the LQR is unaffected). An explicit
+    ``MPCSettings(horizon=...)`` that differs from the default (20) wins; both given and
+    different: InputError."""
     from quadmj.errors import InputError
     from quadmj.mpc import MPCSettings
     from quadmj.tracking import TrackingConfig
@@ -580,20 +581,13 @@ def _with_mpc_horizon(task: Task, settings: TrackSettings) -> TrackSettings:
             f"{cfg.horizon} (tracking.horizon); give one"
         )
     horizon = mine if mine != default else cfg.horizon
-    if horizon == mine:
+    scale = (
+        cfg.terminal_scale if settings.mpc.terminal_scale == 1.0 else settings.mpc.terminal_scale
+    )
+    if (horizon, scale) == (mine, settings.mpc.terminal_scale):
         return settings
-    return dataclasses.replace(settings, mpc=dataclasses.replace(settings.mpc, horizon=horizon))
-
-
-def _scale_terminal(task: Task, settings: TrackSettings, design):
-    """For the MPC, the design with its cost-to-go P scaled by ``tracking.terminal_scale``
-    (the MPC's terminal weight is P_{t+N}; the LQR uses only K, which stays as designed)."""
-    from quadmj.tracking import TrackingConfig
-
-    cfg = getattr(task, "tracking", None) or TrackingConfig()
-    if settings.controller != "mpc" or cfg.terminal_scale == 1.0:
-        return design
-    return dataclasses.replace(design, P=design.P * cfg.terminal_scale)
+    mpc = dataclasses.replace(settings.mpc, horizon=horizon, terminal_scale=scale)
+    return dataclasses.replace(settings, mpc=mpc)
 
 
 def _model_check(settings: TrackSettings, params) -> dict:

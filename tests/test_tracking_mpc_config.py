@@ -24,8 +24,12 @@ def test_horizon_and_terminal_scale_reach_the_mpc():
     assert len(p.design.u_ref) == TT - 1 + 12
     # the terminal weight is 3 x the LQR cost-to-go; the LQR gains are untouched
     same = _prepare({"tracking.horizon": "12"})
-    np.testing.assert_allclose(p.design.P, 3.0 * same.design.P, rtol=1e-12)
+    assert p.settings.mpc.terminal_scale == 3.0 and same.settings.mpc.terminal_scale == 1.0
     np.testing.assert_array_equal(p.design.K, same.design.K)
+    from quadmj.mpc import MPCProblem
+
+    a, b = MPCProblem(same.design, same.settings.mpc), MPCProblem(p.design, p.settings.mpc)
+    np.testing.assert_allclose(b.terminal, 3.0 * a.terminal, rtol=1e-12)
     # and the closed loop differs (the MPC really uses the terminal weight)
     a, b = simulate(same).closed_loop, simulate(p).closed_loop
     assert np.abs(a.u - b.u).max() > 1e-6
@@ -35,7 +39,7 @@ def test_lqr_ignores_terminal_scale_and_explicit_horizon_conflicts():
     task = get_task("2", {"tracking.terminal_scale": "5"})
     lqr = prepare(task, TrackSettings(controller="lqr", ics=(), duration=0.5))
     ref = prepare(get_task("2"), TrackSettings(controller="lqr", ics=(), duration=0.5))
-    np.testing.assert_array_equal(lqr.design.P, ref.design.P)
+    np.testing.assert_array_equal(lqr.design.K, ref.design.K)
     # an explicit MPCSettings horizon wins over the default tracking.horizon ...
     p = prepare(get_task("2"), TrackSettings(controller="mpc", ics=(), mpc=MPCSettings(horizon=8)))
     assert p.settings.mpc.horizon == 8

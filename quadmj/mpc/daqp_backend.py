@@ -121,7 +121,12 @@ class DAQPBackend:
         self.condenser = Condenser(p.A, p.B, p.S_inv, p.Q, p.R, p.terminal, p.bounded, p.N)
         self.layout = Layout(p.N, p.nu, _structural_rows(p))
         self.time_limit_ms = time_limit_ms
-        self._check = self.settings.unconstrained_check and p.settings.weights == "tracking"
+        # the LQR rollout is the unconstrained optimum only with the LQR's own cost-to-go
+        self._check = (
+            self.settings.unconstrained_check
+            and p.settings.weights == "tracking"
+            and p.settings.terminal_scale == 1.0
+        )
         self._K = np.ascontiguousarray(p.design.K)
         self._bounded = np.ascontiguousarray(p.bounded)
         self._du = np.zeros((p.N, p.nu))

@@ -57,7 +57,9 @@ class MPCProblem:
             self.Q, self.R = Q, 0.5 * np.eye(NU)
             self.terminal = np.repeat((10.0 * np.eye(d.ne))[None], len(d.P), 0)
         else:
-            self.Q, self.R, self.terminal = d.Q, d.R, d.P
+            scale = s.terminal_scale  # tracking.terminal_scale (1: the LQR's cost-to-go)
+            self.Q, self.R = d.Q, d.R
+            self.terminal = d.P if scale == 1.0 else scale * d.P
         if s.bounds == "rotor":
             self.rotor_max = s.rotor_max if s.rotor_max is not None else rotor_limit(d.params)
             self.S, self.S_inv = ROTOR_MATRIX, _ROTOR_INV

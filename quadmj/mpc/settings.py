@@ -92,6 +92,7 @@ class MPCSettings:
     stage; the default is OSQP's own warm start from the previous solution as it is."""
 
     horizon: int = 20
+    terminal_scale: float = 1.0  # terminal weight = terminal_scale x the LQR cost-to-go
     bounds: str = "rotor"
     rotor_max: float | None = None
     u_min: tuple[float, ...] = (-10.0, -0.5)
@@ -136,6 +137,8 @@ class MPCSettings:
             raise InputError(f"weights must be 'tracking' or 'report', got {self.weights!r}")
         if not (self.rho > 0 and self.rho2 >= 0):
             raise InputError("rho must be > 0 and rho2 >= 0")
+        if not (np.isfinite(self.terminal_scale) and self.terminal_scale > 0):
+            raise InputError(f"terminal_scale must be > 0, got {self.terminal_scale!r}")
         if self.qp not in QP_SOLVERS:
             raise InputError(f"qp must be one of {QP_SOLVERS}, got {self.qp!r}")
         if self.relinearize and self.qp != "daqp":

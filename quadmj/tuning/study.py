@@ -314,9 +314,11 @@ def run_campaign(
     *,
     on_batch: Callable[[list[dict]], None] | None = None,
     batch: int = 1,
+    on_row: Callable[[dict], None] | None = None,
 ) -> list[dict]:
     """Every run of ``camp`` through ``executor`` with ``quadmj.tuning.score.evaluate``;
-    ``on_batch(rows)`` after every ``batch`` rows (it may raise to stop the campaign)."""
+    ``on_batch(rows)`` after every ``batch`` rows (it may raise to stop the campaign),
+    ``on_row(row)`` after each."""
     from quadmj.campaign.evaluate import prepare_all, run_items
     from quadmj.tuning.score import evaluate
 
@@ -326,6 +328,8 @@ def run_campaign(
     with contextlib.closing(executor.run(evaluate, shared, items)) as results:
         for item, row in results:
             rows.append({"run_id": item.run_id, **dict(item.values), **row})
+            if on_row is not None:
+                on_row(rows[-1])
             if on_batch is not None and len(rows) % batch == 0 and len(rows) < len(items):
                 on_batch(rows)
     rows.sort(key=lambda r: r["run_id"])
@@ -445,12 +449,18 @@ def tune(
     cache_path = out / "validation.json"
     cache = json.loads(cache_path.read_text()) if cache_path.is_file() else {}
     val: dict[str, tuple[Score, list[dict]]] = {}
-    for label, config in (("baseline", start), ("tuned", best_config)):
-        camp = spec.campaign(config, validation=True)
-        if camp.digest not in cache:
-            cache[camp.digest] = run_campaign(camp, executor)
-        rows = cache[camp.digest]
-        val[label] = (score(rows), rows)
+    camps = {"baseline": spec.campaign(start, validation=True)}
+    camps["tuned"] = spec.campaign(best_config, validation=True)
+    todo = {c.digest for c in camps.values()} - set(cache)
+    bar = progress_bar(progress, desc="held-out", total=len(todo) * spec.val_samples, unit="run")
+    try:
+        for label, camp in camps.items():
+            if camp.digest not in cache:
+                cache[camp.digest] = run_campaign(camp, executor, on_row=lambda _r: bar.update(1))
+            rows = cache[camp.digest]
+            val[label] = (score(rows), rows)
+    finally:
+        bar.close()
     from quadmj.io import save_json
 
     save_json(cache_path, cache)
