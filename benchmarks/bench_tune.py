@@ -90,7 +90,9 @@ def main() -> None:
         }
         _print(ctrl, results[ctrl])
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bench_tune.json").write_text(json.dumps(results, indent=2))
+    path = out / "bench_tune.json"
+    earlier = json.loads(path.read_text()) if path.is_file() else {}
+    path.write_text(json.dumps({**earlier, **results}, indent=2))
 
 
 def _fields(spec) -> dict:
