@@ -82,7 +82,8 @@ def write_plots(out: pathlib.Path, study, val: dict, spec) -> dict[str, pathlib.
             ax = np.ravel(ax)[0] if isinstance(ax, np.ndarray) else ax
             fig = ax.figure
             fig.set_size_inches(7.0, 4.6)
-            ax.set_title(f"{ax.get_title()}: task {spec.task}, {spec.controller}")
+            loc = next((k for k in ("left", "center") if ax.get_title(loc=k)), "center")
+            ax.set_title(f"{ax.get_title(loc=loc)}: task {spec.task}, {spec.controller}", loc=loc)
             fig.tight_layout()
             files[name] = _save(fig, out / f"{name}.png")
             plt.close(fig)
