@@ -540,6 +540,7 @@ def prepare(task: Task, settings: TrackSettings | None = None, *, progress: bool
     if not opt.converged:
         raise RunFailed(f"the optimal trajectory was not found: {opt.message}")
     t0 = time.perf_counter()
+    settings = _with_mpc_horizon(task, settings)
     weights = TrackingWeights.from_task(task, Qi=settings.Qi)
     design = design_tracking(
         opt.x,
@@ -576,6 +577,34 @@ def prepare(task: Task, settings: TrackSettings | None = None, *, progress: bool
         model_check=check,
         timings=timings,
     )
+
+
+def _with_mpc_horizon(task: Task, settings: TrackSettings) -> TrackSettings:
+    """``settings`` with the MPC horizon of ``task.tracking.horizon`` (the design is padded
+    by it) and its ``terminal_scale`` (``MPCSettings.terminal_scale``: the MPC's terminal
+    weight over the LQR cost-to-go; the LQR is unaffected). An explicit
+    ``MPCSettings(horizon=...)`` that differs from the default (20) wins; both given and
+    different: InputError."""
+    from quadmj.errors import InputError
+    from quadmj.mpc import MPCSettings
+    from quadmj.tracking import TrackingConfig
+
+    cfg = getattr(task, "tracking", None) or TrackingConfig()
+    default = MPCSettings().horizon
+    mine = settings.mpc.horizon
+    if mine != default and cfg.horizon not in (default, mine):
+        raise InputError(
+            f"the MPC horizon is given twice: {mine} (--horizon / MPCSettings) and "
+            f"{cfg.horizon} (tracking.horizon); give one"
+        )
+    horizon = mine if mine != default else cfg.horizon
+    scale = (
+        cfg.terminal_scale if settings.mpc.terminal_scale == 1.0 else settings.mpc.terminal_scale
+    )
+    if (horizon, scale) == (mine, settings.mpc.terminal_scale):
+        return settings
+    mpc = dataclasses.replace(settings.mpc, horizon=horizon, terminal_scale=scale)
+    return dataclasses.replace(settings, mpc=mpc)
 
 
 def _model_check(settings: TrackSettings, params) -> dict:

@@ -72,10 +72,14 @@ def test_video_goes_beside_the_run_with_out():
     )
 
 
-def test_readme_track_examples_do_not_collide():
-    """Every `quadmj track` example of the README writes its own folder and video."""
+def test_readme_track_examples_do_not_collide(tmp_path):
+    """Every `quadmj track` example of the README writes its own folder and video (an
+    example reading a --config written by another command, e.g. tune's tuned.toml, reads a
+    stand-in with a [tracking] table)."""
     from quadmj.cli import _build_parser, _task_from_args, _track_settings
 
+    stand_in = tmp_path / "tuned.toml"
+    stand_in.write_text("[tracking]\nR = [1.0, 40.0]\n")
     parser = _build_parser()
     places = []
     text = re.sub(r"\\\n\s*", " ", README)  # join continued lines
@@ -83,6 +87,10 @@ def test_readme_track_examples_do_not_collide():
         argv = line.split()
         if "[" in line:  # the synopsis
             continue
+        argv = [
+            str(stand_in) if a.endswith(".toml") and not pathlib.Path(a).exists() else a
+            for a in argv
+        ]
         args = parser.parse_args(argv)
         task, st = _task_from_args(args), _track_settings(args)
         out = args.out or f"runs/{args.name or track_name(task, st)}"
