@@ -13,7 +13,7 @@ warning a user should see: the error against the tolerance, a plant that cannot 
 own weight (the weight exceeds the thrust of both rotors at their limit: no controller
 can track), the share of steps with a saturated rotor, how far the controller asked
 beyond the rotor limits, the largest excess of the state box, the load's swing, failed
-QPs and deadline misses (MPC). The verdict itself depends only on the tracking error, so
+QPs, budget overruns, fallbacks and deadline misses (MPC). The verdict itself depends only on the tracking error, so
 it is the same on any machine; solver timing is reported beside it.
 
 ``status`` of a run (``ClosedLoop.status``) stays its mechanics: "ok" when it ran to the
@@ -175,8 +175,14 @@ def judge(
     st = getattr(cl, "controller_stats", {}) or {}
     failures = len(st.get("failures", ()))
     misses = int(st.get("deadline_misses", 0))
+    overruns = int(st.get("budget_overruns", 0))
+    fallbacks = int(st.get("fallbacks", 0))
     if failures:
         reasons.append(f"{failures} QPs failed (the previous plan was used)")
+    if overruns:
+        reasons.append(f"{overruns} QPs overran their time budget (the previous plan was used)")
+    if fallbacks:
+        reasons.append(f"{fallbacks} steps applied a fallback instead of a fresh plan")
     if misses:
         reasons.append(f"{misses} solves took longer than the control period")
     return Verdict(

@@ -81,13 +81,15 @@ def test_saturation_excess_and_solver_counts_are_reported():
     u[:60] = [2 * F_MAX, 0.0]  # both rotors at the limit for 10 % of the steps
     u_cmd = u.copy()
     u_cmd[:60] = [2 * F_MAX + 0.5, 0.0]  # asked 0.25 N per rotor beyond
-    stats = {"failures": [(3, "max iter")], "deadline_misses": 2}
+    stats = {"failures": [(3, "max iter")], "deadline_misses": 2, "budget_overruns": 4,
+             "fallbacks": 5}  # fmt: skip
     v = judge(_loop(np.zeros(n), u=u, u_cmd=u_cmd, stats=stats))
     assert v.saturation_share == pytest.approx(60 / (n - 1))
     assert v.max_limit_excess == pytest.approx(0.25)
     assert (v.qp_failures, v.deadline_misses) == (1, 2)
     text = " ".join(v.reasons)
     assert "at its limit" in text and "QPs failed" in text and "longer than the control" in text
+    assert "4 QPs overran their time budget" in text and "5 steps applied a fallback" in text
 
 
 def test_state_box_and_swing():
