@@ -13,8 +13,9 @@ warning a user should see: the error against the tolerance, a plant that cannot 
 own weight (the weight exceeds the thrust of both rotors at their limit: no controller
 can track), the share of steps with a saturated rotor, how far the controller asked
 beyond the rotor limits, the largest excess of the state box, the load's swing, failed
-QPs, budget overruns, fallbacks and deadline misses (MPC). The verdict itself depends only on the tracking error, so
-it is the same on any machine; solver timing is reported beside it.
+QPs, budget overruns, fallbacks and deadline misses (MPC). The verdict itself depends
+only on the tracking error, so it is the same on any machine; solver timing is reported
+beside it.
 
 ``status`` of a run (``ClosedLoop.status``) stays its mechanics: "ok" when it ran to the
 end, "diverged" when the loop stopped it.
