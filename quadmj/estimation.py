@@ -853,7 +853,9 @@ class OutputFeedback:
 
     def observe(self, k: int, plant, u_prev) -> np.ndarray:
         est = self.estimator
-        raw = plant.sensor_readings(state=self.sensors.needs_state, imu=self._imu)
+        raw = plant.sensor_readings(
+            state=self.sensors.needs_state, imu=self._imu, sensors=self.sensors.needs_sensors
+        )
         u = self._u0 if u_prev is None else u_prev
         if isinstance(est, ExtendedKalmanFilter):  # one compiled call: y, the step, records
             t0 = time.perf_counter()

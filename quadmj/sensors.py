@@ -386,6 +386,9 @@ class Sensors:
         self.name = sensor_set.name
         self.G = sensor_set.G
         self.needs_state = bool(np.any(self.G[:, _NPHYS:]))  # only the full set
+        #: whether any physical sensor (mocap, encoder, IMU) is read: the full set reads
+        #: only the state, so the plant need not run its sensor stage
+        self.needs_sensors = bool(np.any(self.G[:, :_NPHYS]))
         self.std = sensor_set.noise.raw_std()
         self.reset(seed)
 

@@ -86,10 +86,12 @@ class ModelPlant:
     def state(self) -> np.ndarray:
         return self.x.copy()
 
-    def sensor_readings(self, *, state: bool = True, imu: bool = True) -> np.ndarray:
+    def sensor_readings(
+        self, *, state: bool = True, imu: bool = True, sensors: bool = True
+    ) -> np.ndarray:
         """The clean raw sensor channels [15] (``quadmj.sensors``) computed analytically,
         under the last applied input (zero before the first step, as in MuJoCo); every
-        channel always (``state``, ``imu`` are for the MuJoCo plant's speed)."""
+        channel always (``state``, ``imu``, ``sensors`` are for the MuJoCo plant's speed)."""
         from quadmj.sensors import raw_channels
 
         return raw_channels(self.x, self.u_last, params=self.params)
@@ -273,20 +275,23 @@ class MujocoPlant:
     def state(self) -> np.ndarray:
         return self.map.state(self.data)
 
-    def sensor_readings(self, *, state: bool = True, imu: bool = True) -> np.ndarray:
+    def sensor_readings(
+        self, *, state: bool = True, imu: bool = True, sensors: bool = True
+    ) -> np.ndarray:
         """The clean raw sensor channels [15] from the MJCF's sensors (``quadmj.sensors``,
         resolved by name on first use), recomputed at the current state (after
         ``mj_step`` the sensordata belongs to the start of the last substep): by
         ``mj_forward``, or with ``imu=False`` by the position stage only (kinematics and
         position sensors: the IMU channels are then stale); ``state=False`` leaves the
-        state channels (the ``full`` set's) at 0."""
+        state channels (the ``full`` set's) at 0; ``sensors=False`` skips the sensor stage
+        (for a set that reads the state only: the physical channels are then stale)."""
         if getattr(self, "sensor_map", None) is None:
             from quadmj.sensors import SensorMap
 
             self.sensor_map = SensorMap(self.model, self.map)
         if imu:
             mujoco.mj_forward(self.model, self.data)
-        else:
+        elif sensors:
             mujoco.mj_kinematics(self.model, self.data)
             mujoco.mj_sensorPos(self.model, self.data)
         return self.sensor_map.read(self.data, state=state)
