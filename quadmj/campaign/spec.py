@@ -39,7 +39,6 @@ import json
 import math
 import os
 import pathlib
-import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -519,18 +518,11 @@ def spec_differences(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str
 
 
 def load_spec_file(path: str | os.PathLike) -> tuple[CampaignSpec, str | None]:
-    """Read a campaign TOML (see the module docstring) -> (spec, out folder or None)."""
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover
-        import tomli as tomllib
-    path = pathlib.Path(path)
-    if not path.is_file():
-        raise InputError(f"campaign file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"could not parse TOML {path}: {exc}") from None
+    """Read a campaign TOML (see the module docstring) -> (spec, out folder or None);
+    a missing, binary or malformed file is an InputError naming it (``quadmj.files``)."""
+    from quadmj.files import load_toml
+
+    data = load_toml(path, "a campaign spec (TOML: [campaign], [vary], [run] tables)")
     return spec_from_mapping(data, where=str(path))
 
 

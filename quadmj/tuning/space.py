@@ -37,7 +37,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import pathlib
-import sys
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -266,17 +265,10 @@ def space_from_mapping(table: Mapping[str, Any], *, where: str = "space") -> Sea
 
 def load_space_file(path: str) -> SearchSpace:
     """Read the ``[space]`` table of a TOML file (InputError if missing or bad)."""
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover
-        import tomli as tomllib
+    from quadmj.files import load_toml
+
     p = pathlib.Path(path)
-    if not p.is_file():
-        raise InputError(f"search-space file not found: {p}")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"could not parse TOML {p}: {exc}") from None
+    data = load_toml(p, "a search space (TOML with one [space] table)")
     unknown = sorted(set(data) - {"space"})
     if "space" not in data or unknown:
         raise InputError(f"{p}: expected one [space] table, got keys {sorted(data)}")
