@@ -522,7 +522,9 @@ def load_spec_file(path: str | os.PathLike) -> tuple[CampaignSpec, str | None]:
     a missing, binary or malformed file is an InputError naming it (``quadmj.files``)."""
     from quadmj.files import load_toml
 
-    data = load_toml(path, "a campaign spec (TOML: [campaign], [vary], [run] tables)")
+    data = load_toml(
+        path, "a campaign spec (TOML: task, controllers, samples, [vary], [run], [set])"
+    )
     return spec_from_mapping(data, where=str(path))
 
 
