@@ -27,6 +27,8 @@ __all__ = [
     "float_tuple",
     "is_int",
     "is_real",
+    "nonnegative_fields",
+    "number_mapping",
     "weight_matrix",
 ]
 
@@ -46,6 +48,33 @@ def is_int(v: Any) -> bool:
 def is_real(v: Any) -> bool:
     """A finite real number (int or float, Python or numpy), not a bool."""
     return (is_int(v) or isinstance(v, (float, np.floating))) and math.isfinite(v)
+
+
+def nonnegative_fields(obj: Any, what: str) -> None:
+    """Check that every field of the frozen dataclass ``obj`` is a finite number >= 0 (a
+    noise standard deviation, say) and store it as a float; ``what`` names it in errors."""
+    import dataclasses
+
+    for field in dataclasses.fields(obj):
+        value = getattr(obj, field.name)
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+            raise InputError(f"{what} {field.name} must be a number, got {value!r}")
+        if not math.isfinite(value) or value < 0:
+            raise InputError(f"{what} {field.name} must be a finite std >= 0, got {value!r}")
+        object.__setattr__(obj, field.name, float(value))
+
+
+def number_mapping(spec: Any, what: str, valid: tuple[str, ...]) -> dict[str, float]:
+    """{key: float} from a mapping whose keys must be in ``valid`` (``what`` names it)."""
+    values = {}
+    for key, value in spec.items():
+        if key not in valid:
+            raise InputError(f"unknown {what} {key!r}; valid: {', '.join(valid)}")
+        try:
+            values[key] = float(value)
+        except (TypeError, ValueError):
+            raise InputError(f"{what} {key} must be a number, got {value!r}") from None
+    return values
 
 
 def check_dt(dt: Any) -> float:

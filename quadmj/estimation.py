@@ -44,13 +44,13 @@ over N samples lies within ``chi2_bounds(n, N)`` with probability 0.95 (``nees``
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 
 import numba
 import numpy as np
 
 from quadmj import model as qm
+from quadmj.checks import nonnegative_fields, number_mapping
 from quadmj.errors import InputError
 from quadmj.io import parse_pairs
 from quadmj.params import Params
@@ -139,15 +139,7 @@ class ProcessNoise:
     accel_model: float = 1.0
 
     def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
-                raise InputError(f"process noise {field.name} must be a number, got {value!r}")
-            if not math.isfinite(value) or value < 0:
-                raise InputError(
-                    f"process noise {field.name} must be a finite std >= 0, got {value!r}"
-                )
-            object.__setattr__(self, field.name, float(value))
+        nonnegative_fields(self, "process noise")
 
     @classmethod
     def parse(cls, spec) -> ProcessNoise:
@@ -158,17 +150,7 @@ class ProcessNoise:
             return cls()
         if isinstance(spec, str):
             spec = parse_pairs(spec, "process noise")
-        values = {}
-        for key, value in spec.items():
-            if key not in cls.__dataclass_fields__:
-                raise InputError(
-                    f"unknown process noise {key!r}; valid: {', '.join(cls.__dataclass_fields__)}"
-                )
-            try:
-                values[key] = float(value)
-            except (TypeError, ValueError):
-                raise InputError(f"process noise {key} must be a number, got {value!r}") from None
-        return cls(**values)
+        return cls(**number_mapping(spec, "process noise", tuple(cls.__dataclass_fields__)))
 
     def input_cov(self) -> np.ndarray:
         return np.diag([self.force_sum**2, self.force_diff**2])

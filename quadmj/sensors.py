@@ -58,6 +58,7 @@ import numba
 import numpy as np
 
 from quadmj import model as qm
+from quadmj.checks import nonnegative_fields, number_mapping
 from quadmj.errors import InputError
 from quadmj.io import parse_pairs
 from quadmj.params import Params
@@ -171,15 +172,7 @@ class SensorNoise:
     rate: float = 5e-3
 
     def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
-                raise InputError(f"sensor noise {field.name} must be a number, got {value!r}")
-            if not math.isfinite(value) or value < 0:
-                raise InputError(
-                    f"sensor noise {field.name} must be a finite std >= 0, got {value!r}"
-                )
-            object.__setattr__(self, field.name, float(value))
+        nonnegative_fields(self, "sensor noise")
 
     @classmethod
     def parse(cls, spec: str | Mapping[str, float] | SensorNoise | None) -> SensorNoise:
@@ -193,17 +186,7 @@ class SensorNoise:
             if spec.strip().lower() == "off":
                 return cls().scaled(0.0)
             spec = parse_pairs(spec, "sensor noise")
-        values: dict[str, float] = {}
-        for key, value in spec.items():
-            if key != "scale" and key not in cls.__dataclass_fields__:
-                raise InputError(
-                    f"unknown sensor noise {key!r}; valid: scale, "
-                    + ", ".join(cls.__dataclass_fields__)
-                )
-            try:
-                values[key] = float(value)
-            except (TypeError, ValueError):
-                raise InputError(f"sensor noise {key} must be a number, got {value!r}") from None
+        values = number_mapping(spec, "sensor noise", ("scale", *cls.__dataclass_fields__))
         base = cls()
         if "scale" in values:
             scale = values.pop("scale")
