@@ -140,12 +140,16 @@ class DAQPBackend:
         self._w = np.zeros(L.soft.stop)  # linear soft weights
         self._model = None
         self.condenser.at(0)
-        self._update_daqp(0, np.zeros(p.ne))  # DAQP's setup, once
+        self._update_daqp(0, np.zeros(p.ne))  # DAQP's setup, once,
+        self._t, self._free = 0, None
+        DAQPBackend.solve(self)  # and one solve: every compiled kernel is loaded before a run
         self.reset()
 
     def reset(self) -> None:
-        """Forget the working set: the next DAQP solve starts from an empty one."""
+        """Forget the working set: the next DAQP solve starts from an empty one; the
+        condensing is moved to step 0 here, so a run's first step does not rebuild it."""
         self._cold = True
+        self.condenser.at(0)
 
     def update(self, t: int, e0: np.ndarray) -> None:
         p = self.problem
@@ -189,20 +193,14 @@ class DAQPBackend:
         """Give DAQP the condensed QP of step t: H, Gam [N, n_e, 2N], f, and the free
         response of the bounded states ebar_b [N, nb]."""
         p, L = self.problem, self.layout
-        N, nb = p.N, p.nb
         self._Gam = Gam
-        G = Gam[:, p.bounded, :].reshape(N * nb, L.nv)[L.rows]
-        norms = np.sqrt(np.einsum("ij,ij->i", G, G))
-        norms = np.where(norms > 1e-12, norms, 1.0)
-        G /= norms[:, None]
-        self._offset = ebar_b.ravel()  # the free response of the bounded states, [N nb]
+        self._offset = ebar_b  # the free response of the bounded states, [N, nb]
+        G = np.empty((len(L.rows), L.nv))
         lo, hi = self._lo, self._hi
-        lo[L.simple] = p.v_lo[t : t + N].ravel()
-        hi[L.simple] = p.v_hi[t : t + N].ravel()
-        lo[L.soft] = (p.dx_lo[t + 1 : t + N + 1].ravel() - self._offset)[L.rows] / norms
-        hi[L.soft] = (p.dx_hi[t + 1 : t + N + 1].ravel() - self._offset)[L.rows] / norms
-        self._rq[L.soft] = 1.0 / (p.rho2 * norms**2) if p.rho2 > 0 else 1e30
-        self._w[L.soft] = p.rho * norms
+        _fill_rows(
+            Gam, self._bounded, L.rows, t, p.v_lo, p.v_hi, p.dx_lo, p.dx_hi, ebar_b,
+            p.rho, p.rho2, G, lo, hi, self._rq, self._w,
+        )  # fmt: skip
         H = H.copy()
         self._keep = (H, f, G)  # the arrays DAQP was given stay alive until the next update
         if self._model is None:
@@ -224,19 +222,16 @@ class DAQPBackend:
         self._model.soft_weights(rho_l=self._rq, rho_u=self._rq, w_l=self._w, w_u=self._w)
 
     def solve(self) -> QPSolution:
-        p, L = self.problem, self.layout
+        p = self.problem
         if self._free is not None:
             return QPSolution(True, EXIT_FLAGS[3], self._free, 0.0, 0, 0.0)
         V, _, flag, info = self._model.solve()
         ok = flag in (1, 2) and bool(np.all(np.isfinite(V)))
         if ok:
-            du = V.reshape(p.N, p.nu) @ p.S_inv.T
-            pred = self._Gam[:, p.bounded, :].reshape(p.N * p.nb, L.nv) @ V
-            pred += self._offset
-            t = self._t
-            lo = p.dx_lo[t + 1 : t + p.N + 1].ravel()
-            hi = p.dx_hi[t + 1 : t + p.N + 1].ravel()
-            slack = float(np.max(np.maximum(lo - pred, pred - hi), initial=0.0))
+            du = np.empty((p.N, p.nu))
+            slack = _plan_slack(
+                V, p.S_inv, self._Gam, self._bounded, self._offset, p.dx_lo, p.dx_hi, self._t, du
+            )
         else:
             du = np.full((p.N, p.nu), np.nan)
             slack = float("nan")
@@ -287,3 +282,61 @@ def _lqr_plan(A, B, K, t, e0, bounded, S, v_lo, v_hi, dx_lo, dx_hi, du):  # prag
             if x < dx_lo[t + k + 1, b] or x > dx_hi[t + k + 1, b]:
                 feasible = False
     return feasible
+
+
+@numba.njit(cache=True)
+def _fill_rows(
+    Gam, bounded, rows, t, v_lo, v_hi, dx_lo, dx_hi, ebar_b, rho, rho2, G, lo, hi, rq, w
+):  # pragma: no cover
+    """DAQP's constraints of step t, in place: the simple bounds v_lo, v_hi [steps, nu]
+    of v_0..v_{N-1} in lo, hi [:2N]; each kept soft row r (index (k-1) nb + b of the
+    bounded states of e_1..e_N) normalized: G[r] = Gam[k-1, bounded[b]] / n (n its
+    norm, 1 if below 1e-12), bounds (dx_lo, dx_hi [steps+1, nb] at t+k, less the free
+    response ebar_b [N, nb]) / n, and DAQP's soft weights rq = 1 / (rho2 n^2) (1e30
+    without rho2), w = rho n, so the penalty is rho s + rho2 s^2 / 2 in state units."""
+    N, ne, nv = Gam.shape
+    nu = v_lo.shape[1]
+    nb = bounded.shape[0]
+    for k in range(N):
+        for i in range(nu):
+            lo[k * nu + i] = v_lo[t + k, i]
+            hi[k * nu + i] = v_hi[t + k, i]
+    for r in range(rows.shape[0]):
+        k, b = divmod(rows[r], nb)
+        s = bounded[b]
+        acc = 0.0
+        for j in range(nv):
+            g = Gam[k, s, j]
+            acc += g * g
+        n = np.sqrt(acc)
+        if n <= 1e-12:
+            n = 1.0
+        for j in range(nv):
+            G[r, j] = Gam[k, s, j] / n
+        lo[nv + r] = (dx_lo[t + 1 + k, b] - ebar_b[k, b]) / n
+        hi[nv + r] = (dx_hi[t + 1 + k, b] - ebar_b[k, b]) / n
+        rq[nv + r] = 1.0 / (rho2 * n * n) if rho2 > 0 else 1e30
+        w[nv + r] = rho * n
+
+
+@numba.njit(cache=True)
+def _plan_slack(V, S_inv, Gam, bounded, ebar_b, dx_lo, dx_hi, t, du):  # pragma: no cover
+    """The plan du [N, nu] (du_k = S^-1 v_k) from DAQP's V [2N], in place, and the
+    largest soft-bound violation of the predicted bounded states (0 if none)."""
+    N, ne, nv = Gam.shape
+    nu = du.shape[1]
+    for k in range(N):
+        for i in range(nu):
+            acc = 0.0
+            for j in range(nu):
+                acc += S_inv[i, j] * V[k * nu + j]
+            du[k, i] = acc
+    slack = 0.0
+    for k in range(N):
+        for b in range(bounded.shape[0]):
+            s = bounded[b]
+            pred = ebar_b[k, b]
+            for j in range(nv):
+                pred += Gam[k, s, j] * V[j]
+            slack = max(slack, dx_lo[t + 1 + k, b] - pred, pred - dx_hi[t + 1 + k, b])
+    return slack
