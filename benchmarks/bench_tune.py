@@ -2,7 +2,7 @@
 on a held-out campaign over the envelope of issue #8, for the LQR and the MPC.
 
     python benchmarks/bench_tune.py [--controllers lqr,mpc] [--train 24] [--val 48]
-        [--trials 30] [--mpc-train 12] [--mpc-trials 16] [--jobs 2] [--out runs/bench-tune]
+        [--trials 30] [--mpc-train 48] [--mpc-trials 20] [--jobs 2] [--out runs/bench-tune]
 
 The envelope: every plant change of #8 at once, drawn by a Latin hypercube (load mass
 x0.5-1.6, link length x0.7-1.3, drone mass x0.8-1.25, drone inertia x0.5-2, rotor arm
@@ -48,8 +48,8 @@ def main() -> None:
     ap.add_argument("--train", type=int, default=24)
     ap.add_argument("--val", type=int, default=48)
     ap.add_argument("--trials", type=int, default=30)
-    ap.add_argument("--mpc-train", type=int, default=12)
-    ap.add_argument("--mpc-trials", type=int, default=16)
+    ap.add_argument("--mpc-train", type=int, default=48)
+    ap.add_argument("--mpc-trials", type=int, default=20)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="runs/bench-tune")
