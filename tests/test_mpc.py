@@ -129,6 +129,13 @@ def test_condensing_recursion_equals_plain_products(design):
             Gc = c.Gam[:, p.bounded, :].reshape(G.shape)
             np.testing.assert_allclose(Gc, G, rtol=1e-12, atol=1e-14)
             np.testing.assert_allclose(batched.G[t], G, rtol=1e-12, atol=1e-14)
+    jump = Condenser(*args)  # a jump in t rebuilds from scratch (compiled)
+    for t in (p.last, 37, 5):
+        jump.at(t)
+        H, F, G, G0 = condense_plain(*args, t=t)
+        np.testing.assert_allclose(jump.H, H, rtol=0, atol=1e-12 * np.abs(H).max())
+        Gj = jump.Gam[:, p.bounded, :].reshape(G.shape)
+        np.testing.assert_allclose(Gj, G, rtol=1e-12, atol=1e-14)
 
 
 @pytest.mark.parametrize("qp", SOLVERS)

@@ -169,17 +169,7 @@ class Condenser:
         self.t = t
 
     def _rebuild(self, t: int) -> None:
-        N, nu = self.N, self.nu
-        Gam, H = self.Gam, self.H
-        Gam[:] = 0.0
-        H[:] = np.kron(np.eye(N), self.Rt)
-        for k in range(1, N + 1):
-            if k > 1:
-                Gam[k - 1, :, : (k - 1) * nu] = self.A[t + k - 1] @ Gam[k - 2, :, : (k - 1) * nu]
-            Gam[k - 1, :, (k - 1) * nu : k * nu] = self.Bt[t + k - 1]
-            W = self.terminal[t + N] if k == N else self.Q
-            H += Gam[k - 1].T @ (W @ Gam[k - 1])
-        H[:] = 0.5 * (H + H.T)
+        _rebuild(self.Gam, self.H, self.A, self.Bt, self.Q, self.terminal[t + self.N], self.Rt, t)
 
     def _step(self) -> None:
         """From step t to t+1 (t = self.t)."""
@@ -210,6 +200,53 @@ class Condenser:
             f,
         )
         return f, self._ebar[:, self.bounded]
+
+
+@numba.njit(cache=True)
+def _rebuild(Gam, H, A, Bt, Q, P_N, Rt, t):  # pragma: no cover - compiled
+    """In place: Gam, H of step t from scratch (``Condenser``); P_N = P_{t+N}.
+    Gam_{k,k-1} = B~_{t+k-1}, Gam_{kj} = A_{t+k-1} Gam_{k-1,j}; H = blkdiag(R~) +
+    sum_k Gam_k' W_k Gam_k, symmetrized."""
+    N, ne, nv = Gam.shape
+    nu = Rt.shape[0]
+    Gam[:] = 0.0
+    H[:] = 0.0
+    for k in range(N):
+        for i in range(nu):
+            for j in range(nu):
+                H[k * nu + i, k * nu + j] = Rt[i, j]
+    WG = np.empty((ne, nv))
+    for k in range(N):  # the block row of e_{k+1}
+        if k > 0:
+            Ak = A[t + k]
+            for i in range(ne):
+                for j in range(k * nu):
+                    acc = 0.0
+                    for m in range(ne):
+                        acc += Ak[i, m] * Gam[k - 1, m, j]
+                    Gam[k, i, j] = acc
+        for i in range(ne):
+            for j in range(nu):
+                Gam[k, i, k * nu + j] = Bt[t + k, i, j]
+        W = P_N if k == N - 1 else Q
+        cols = (k + 1) * nu  # Gam_{k+1, j} = 0 for j > k
+        for i in range(ne):
+            for j in range(cols):
+                acc = 0.0
+                for m in range(ne):
+                    acc += W[i, m] * Gam[k, m, j]
+                WG[i, j] = acc
+        for i in range(cols):
+            for j in range(cols):
+                acc = 0.0
+                for m in range(ne):
+                    acc += Gam[k, m, i] * WG[m, j]
+                H[i, j] += acc
+    for i in range(nv):
+        for j in range(i + 1, nv):
+            h = 0.5 * (H[i, j] + H[j, i])
+            H[i, j] = h
+            H[j, i] = h
 
 
 @numba.njit(cache=True)
