@@ -221,7 +221,7 @@ def _video_options(args: argparse.Namespace):
         width=width,
         height=height,
         fps=args.fps or 30.0,
-        camera=args.camera or "side",
+        camera=args.camera or VideoOptions.camera,
         shadows=args.shadows,
         inset=not args.no_inset,
         speed=args.speed or 1.0,
@@ -292,7 +292,11 @@ def _add_video_options(p: argparse.ArgumentParser) -> None:
         "--size", type=_size, metavar="WxH", help="video size, even numbers (default 640x480)"
     )
     p.add_argument("--fps", type=_positive_float, help="video frame rate (default 30)")
-    p.add_argument("--camera", help="camera of the model: side (fixed, default) or track (follows)")
+    p.add_argument(
+        "--camera",
+        help="follow (default: follows the drone, an overview inset), or a camera of the "
+        "model: side (fixed, the whole flight, a close-up inset) or track (at the drone)",
+    )
     p.add_argument(
         "--shadows",
         action="store_true",
@@ -301,7 +305,7 @@ def _add_video_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--no-inset",
         action="store_true",
-        help="no close-up of the drone (from the model's track camera) in the corner",
+        help="no inset (the overview, or with --camera side the close-up) in the corner",
     )
 
 

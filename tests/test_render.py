@@ -29,7 +29,10 @@ GL_OK, GL_REASON = render.gl_available()
 requires_gl = pytest.mark.skipif(not GL_OK, reason=GL_REASON)
 
 SMALL = render.VideoOptions(width=160, height=120, fps=15.0)
-BARE = render.VideoOptions(width=320, height=240, fps=10.0, show_paths=False, overlay=False)
+# The fixed wide view: the tests that project points through the model's "side" camera.
+BARE = render.VideoOptions(
+    width=320, height=240, fps=10.0, show_paths=False, overlay=False, camera="side"
+)
 
 
 def flight(duration: float = 1.0, dt: float = 0.01, start=(0.0, 0.0), end=(1.0, 0.5)):
@@ -402,7 +405,9 @@ def test_drone_is_where_the_camera_projects_it(twin_model, p):
 def test_paths_and_target_marker_are_drawn(twin_model):
     t, x = flight(duration=1.0)
     target = (1.6, 0.8)  # the reference hovers away from the flight
-    opts = render.VideoOptions(width=320, height=240, fps=10.0, overlay=False, inset=False)
+    opts = render.VideoOptions(
+        width=320, height=240, fps=10.0, overlay=False, inset=False, camera="side"
+    )
     plain = one_frame(x[:1], t=t[:1], options=opts, model=twin_model)
     kw = {"options": opts, "model": twin_model}
     drawn = next(iter(render.render_frames(x, t=t, x_ref=hover(t, target), x_opt=x, **kw)))
@@ -587,7 +592,7 @@ def test_inset_follows_the_drone(twin_model):
 @requires_gl
 def test_inset_shows_target_rings_but_not_paths(twin_model):
     t, x = flight(duration=1.0)
-    opts = render.VideoOptions(width=320, height=240, fps=10.0, overlay=False)
+    opts = render.VideoOptions(width=320, height=240, fps=10.0, overlay=False, camera="side")
     kw = {"t": t, "model": twin_model}
     shown = next(iter(render.render_frames(x, x_opt=x, options=opts, **kw)))
     bare = next(

@@ -48,8 +48,11 @@ class VideoOptions:
     Attributes:
       width, height: frame size [px], positive and even (H.264 yuv420p halves the chroma).
       fps: frames per second of simulation time [1/s].
-      camera: name of a camera in the model (``"side"``: fixed, frames the report's flights;
-        ``"track"``: follows the drone).
+      camera: ``"follow"`` (default): a view that follows the drone and its load smoothly,
+        0.8 m of the report's plane high (``quadmj.render.camera``), so that the drone is
+        ~100 px wide at 640 x 480; else the name of a camera in the model (``"side"``:
+        fixed, frames the whole of the report's flights, the drone ~30 px wide;
+        ``"track"``: rigidly at the drone).
       shadows: shadow mapping. Off by default: on a 2-core CPU (Mesa llvmpipe) it adds ~9 ms
         per frame at 640x480, so a 30 s video takes ~16.5 s instead of ~7.5-9.5 s, over the
         10 s budget.
@@ -60,11 +63,13 @@ class VideoOptions:
         costs ~2.5x the render time on a software rasterizer).
       show_paths: draw the reference, optimal and flown paths, and the target markers.
       overlay: draw the text box (time, labels, tracking error) and the colour legend.
-      inset: a picture-in-picture close-up of the drone and its load, filmed by the model's
-        ``"track"`` camera (it keeps the drone at a fixed spot), bordered, at the bottom of
-        the frame left of the legend, where the report's flights never go. Of the paths it
-        shows only the target rings. ~1 ms per frame. Skipped, silently, when the model has
-        no camera named ``"track"``, when ``camera`` is ``"track"`` itself (it would repeat
+      inset: a picture-in-picture view, bordered, at the bottom of the frame left of the
+        legend. Under the follow view: an overview of the whole flight from the model's
+        ``"side"`` camera (every path, the grid, the part the main view shows outlined).
+        Under a camera of the model: a close-up of the drone and its load from its
+        ``"track"`` camera (it keeps the drone at a fixed spot; of the paths only the
+        target rings), where the report's flights never go. Skipped, silently, when the
+        model has no such camera, when ``camera`` is that camera itself (it would repeat
         the frame), and when the frame is too narrow to hold it beside the legend (at 0.3:
         below ~210 px wide).
       inset_scale: the inset's size as a fraction of the frame's, in (0, 0.5]: 0.3 gives
@@ -83,7 +88,7 @@ class VideoOptions:
     width: int = 640
     height: int = 480
     fps: float = 30.0
-    camera: str = "side"
+    camera: str = "follow"
     shadows: bool = False
     reflection: bool = False
     skybox: bool = False

@@ -16,15 +16,24 @@ is drawn red in that frame.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from quadmj.errors import InputError
 from quadmj.render.backend import Canvas
+from quadmj.render.camera import (
+    FOLLOW,
+    FOLLOW_HEIGHT,
+    camera_axes,
+    follow_centres,
+    follow_distance,
+    half_height,
+    scene_camera,
+)
 from quadmj.render.options import VideoOptions, frame_times
 from quadmj.render.overlay import Overlay, inset_rect
+from quadmj.render.overview import Overview
 
 if TYPE_CHECKING:
     import mujoco
@@ -46,7 +55,10 @@ _RGBA_MARK = np.array([0.20, 0.20, 0.25, 1.0], np.float32)  # start and goal cro
 _GRID_STEP = 0.5  # m
 _ARROW_PER_N = 0.36  # m of arrow per N of thrust (hover, 0.33 N per rotor: 0.12 m)
 _ARROW_WIDTH = 0.004  # m
-_INSET_CAMERA = "track"
+_RGBA_LOAD = np.array([0.16, 0.45, 0.85, 1.0], np.float32)  # the load in the overview
+_RGBA_VIEW = np.array([0.10, 0.12, 0.16, 1.0], np.float32)  # the follow view's outline
+_INSET_CAMERA = "track"  # the close-up under a model's camera
+_OVERVIEW_CAMERA = "side"  # the overview under the follow view
 _ZERO3, _EYE9 = np.zeros(3), np.eye(3).ravel()
 
 
@@ -153,9 +165,10 @@ def _rotor_geoms(model, twin) -> dict[int, int]:
 
 @dataclasses.dataclass
 class _Path:
-    points: np.ndarray  # [P, 3] world
+    points: np.ndarray  # [P, 3] world, in the report's plane
     rgba: np.ndarray  # [4] float32
     width: float  # px
+    dist: float  # m, moved this far towards the camera along the rays (negative: away)
     times: np.ndarray | None = None  # [P] for the flown trail, drawn up to the current time
 
 
@@ -164,18 +177,19 @@ class Panel:
 
     _PATH_TOL = 2.5e-3  # m, polyline simplification tolerance (~0.6 px at 640 px)
     _MAX_PATH_POINTS = 300
-    # Offsets along world y [m] (the camera looks along +y) so that overlapping lines have a
-    # fixed order (flown trail in front of optimal in front of reference); the link line and
-    # the target rings are moved towards the camera along their rays (no parallax) so that
-    # they lie in front of the drone's geoms.
-    _Y_REF, _Y_OPT, _Y_FLOWN = 0.006, 0.003, -0.002
+    # Everything drawn lies in the report's plane and is then moved, per frame, this far
+    # [m] towards the camera along its rays (negative: away), which keeps its pixels (no
+    # parallax, with any camera) and sets what covers what: the flown trail in front of
+    # the optimal path in front of the reference; the link line and the target rings in
+    # front of the drone's geoms, the grid behind them.
+    _Y_REF, _Y_OPT, _Y_FLOWN = -0.006, -0.003, 0.002
     _LINK_Y = 0.004
     _RING_Y = 0.03
     # In the close-up the rings go behind the load's plane instead (the drone occludes them
     # and stays readable: it is large there), and the link line just in front of it.
     _INSET_RING_Y = -0.03
     _INSET_LINK_Y = 0.002
-    _GRID_Y = 0.08  # the grid: just behind the drone's plane
+    _GRID_Y = -0.08  # the grid: just behind the drone's plane
     _BACKDROP_EMISSION = 20.0  # makes the backdrop's colour ~95 % emission, ~5 % lighting
 
     def __init__(
@@ -188,7 +202,9 @@ class Panel:
         self.mj = mujoco
         self.model = model
         self.options = options
-        self.cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, options.camera)
+        self.follow = options.camera == FOLLOW
+        cam_obj = mujoco.mjtObj.mjOBJ_CAMERA
+        self.cam = -1 if self.follow else mujoco.mj_name2id(model, cam_obj, options.camera)
         self.twin = TwinMap(model)
         self.data = mujoco.MjData(model)
         self.x, self.t, self.x_ref, self.x_opt = x, t, x_ref, x_opt
@@ -216,13 +232,11 @@ class Panel:
         self.paths = self._build_paths() if options.show_paths else []
         self.grid_lines = self._build_grid() if options.show_paths and options.grid else []
 
-        self.camera = mujoco.MjvCamera()
-        self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
-        self.camera.fixedcamid = self.cam
+        self.camera = self._main_camera()
         self.option = mujoco.MjvOption()
         self.option.sitegroup[:] = 0  # the rotor sites are for actuators, not for show
         n_user = sum(p.points.shape[0] for p in self.paths) + 2 * _CIRCLE.shape[0] + 8
-        n_user += len(self.grid_lines) + 4  # the grid and markers, the thrust arrows
+        n_user += len(self.grid_lines) + 8  # the grid and markers, arrows, the outline
         self.scene = mujoco.MjvScene(model, maxgeom=model.ngeom + n_user + 100)
         self.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = options.skybox
         self._set_costly_flags(options.shadows, options.reflection)
@@ -242,13 +256,38 @@ class Panel:
         flags[self.mj.mjtRndFlag.mjRND_SHADOW] = shadows
         flags[self.mj.mjtRndFlag.mjRND_REFLECTION] = reflection
 
+    def _main_camera(self):
+        """The MjvCamera of the main view: the model's camera, or the follow view (its
+        look-at points per frame in ``self.lookat`` [frames, 3])."""
+        mujoco, camera = self.mj, self.mj.MjvCamera()
+        if not self.follow:
+            camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            camera.fixedcamid = self.cam
+            return camera
+        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+        camera.azimuth, camera.elevation = 90.0, 0.0  # along +y, level
+        camera.distance = follow_distance(self.model)
+        opts = self.options
+        half = (0.5 * FOLLOW_HEIGHT * opts.width / opts.height, 0.5 * FOLLOW_HEIGHT)
+        drone, load = (self._world(self.xs, load)[:, [0, 2]] for load in (False, True))
+        centres = follow_centres(drone, load, opts.speed / opts.fps, half=half)
+        self.lookat = np.column_stack(
+            [centres[:, 0], np.full(len(centres), self.y0), centres[:, 1]]
+        )
+        camera.lookat[:] = self.lookat[0]
+        return camera
+
     def _setup_inset(self) -> None:
-        """The close-up's camera and rectangles (``self.inset_cam`` = -1: no inset)."""
+        """The inset's camera and rectangle (``self.inset_cam`` = -1: no inset): under the
+        follow view an overview of the whole flight from the model's ``side`` camera
+        (``self.overview``), else a close-up from its ``track`` camera."""
         mujoco, options = self.mj, self.options
         self.inset_cam = -1
-        if not options.inset or options.camera == _INSET_CAMERA:
+        self.overview = self.follow
+        name = _OVERVIEW_CAMERA if self.overview else _INSET_CAMERA
+        if not options.inset or options.camera == name:
             return
-        self.inset_cam = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, _INSET_CAMERA)
+        self.inset_cam = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, name)
         if self.inset_cam < 0:  # a model without the camera: no inset (documented)
             return
         self.inset_camera = mujoco.MjvCamera()
@@ -266,6 +305,9 @@ class Panel:
             return
         *box, self.inset_border = rect
         self.inset_rect = mujoco.MjrRect(*box)  # border included
+        if self.overview:
+            self.overview_pixels = self._build_overview()
+            return
         # The link rod: capsules and cylinders of the load body thinner than L / 20, drawn
         # as the link line instead (see _render_inset).
         model = self.model
@@ -276,64 +318,63 @@ class Panel:
             int(i) for i in np.flatnonzero(rods & (model.geom_size[:, 0] < self.link / 20))
         }
 
-    def _world(self, xs: np.ndarray, load: bool, dy: float = 0.0) -> np.ndarray:
-        """World points [K, 3] of the drone (or the load) for states xs [K, 8], y + dy."""
+    def _world(self, xs: np.ndarray, load: bool) -> np.ndarray:
+        """World points [K, 3] of the drone (or the load) for states xs [K, 8]."""
         px, pz = xs[:, 0], xs[:, 1]
         if load:
             px = px + self.anchor_offset[0] + self.link * np.sin(xs[:, 2])
             pz = pz + self.anchor_offset[2] - self.link * np.cos(xs[:, 2])
-        return np.column_stack([px, np.full_like(px, self.y0 + dy), pz])
+        return np.column_stack([px, np.full_like(px, self.y0), pz])
 
-    def _polyline(self, xs, load: bool, dy: float, rgba, width: float, times=None) -> _Path:
-        pts = self._world(xs, load, dy)
+    def _polyline(self, xs, load: bool, dist: float, rgba, width: float, times=None) -> _Path:
+        pts = self._world(xs, load)
         idx = _simplify(pts, self._PATH_TOL, self._MAX_PATH_POINTS)
         return _Path(
             np.ascontiguousarray(pts[idx]),
             np.asarray(rgba, np.float32),
             width,
+            dist,
             None if times is None else times[idx],
         )
 
     def _build_paths(self) -> list[_Path]:
         paths = []
         thin = max(1.0, self.line_w - 1.0)
-        for xs, rgba, dy in (
+        for xs, rgba, dist in (
             (self.x_ref, _RGBA_REF, self._Y_REF),
             (self.x_opt, _RGBA_OPT, self._Y_OPT),
         ):
             if xs is not None:
-                paths.append(self._polyline(xs, True, dy, _lighter(rgba, _LOAD_FADE), thin))
-                paths.append(self._polyline(xs, False, dy, rgba, self.line_w))
+                paths.append(self._polyline(xs, True, dist, _lighter(rgba, _LOAD_FADE), thin))
+                paths.append(self._polyline(xs, False, dist, rgba, self.line_w))
         flown = self._polyline(self.x, False, self._Y_FLOWN, _RGBA_FLOWN, thin, times=self.t)
         paths.append(flown)
         return paths
 
-    def _build_grid(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
-        """(a, b, rgba, width) lines: a _GRID_STEP grid over the flight's extent (+- one
-        step), just behind the drone's plane, and crosses at the desired path's ends."""
+    def _build_grid(self) -> list[_Path]:
+        """Two-point paths: a _GRID_STEP grid over the flight's extent (+- one step), just
+        behind the drone's plane, and crosses at the desired path's ends."""
         xs = [a for a in (self.x, self.x_ref, self.x_opt) if a is not None]
         pts = np.concatenate([self._world(a, load) for a in xs for load in (False, True)])
         lo = np.floor(pts.min(axis=0) / _GRID_STEP - 1) * _GRID_STEP
         hi = np.ceil(pts.max(axis=0) / _GRID_STEP + 1) * _GRID_STEP
-        y = self.y0 + self._GRID_Y
+        y, dist = self.y0, self._GRID_Y
         lines = []
         for gx in np.arange(lo[0], hi[0] + 1e-9, _GRID_STEP):
-            lines.append((np.array([gx, y, lo[2]]), np.array([gx, y, hi[2]]), _RGBA_GRID, 1.0))
+            seg = np.array([[gx, y, lo[2]], [gx, y, hi[2]]])
+            lines.append(_Path(seg, _RGBA_GRID, 1.0, dist))
         for gz in np.arange(lo[2], hi[2] + 1e-9, _GRID_STEP):
-            lines.append((np.array([lo[0], y, gz]), np.array([hi[0], y, gz]), _RGBA_GRID, 1.0))
+            seg = np.array([[lo[0], y, gz], [hi[0], y, gz]])
+            lines.append(_Path(seg, _RGBA_GRID, 1.0, dist))
         ends = self.x_ref if self.x_ref is not None else self.x_opt
         if ends is not None:
-            for p in self._world(ends[[0, -1]], False, self._Y_REF):
+            for p in self._world(ends[[0, -1]], False):
                 for d in (np.array([1.0, 0, 1.0]), np.array([1.0, 0, -1.0])):
-                    h = 0.03 * d
-                    lines.append((p - h, p + h, _RGBA_MARK, self.line_w))
+                    seg = np.stack([p - 0.03 * d, p + 0.03 * d])
+                    lines.append(_Path(seg, _RGBA_MARK, self.line_w, self._Y_REF))
         return lines
 
-    def _add_grid(self) -> None:
-        for a, b, rgba, width in self.grid_lines:
-            self._add_line(rgba, width, a, b)
-
-    def _add_thrust(self, k: int, cam: int, dist: float) -> None:
+    def _add_thrust(self, k: int, dist: float) -> None:
         """An arrow per rotor from its site along the drone's z axis, length = thrust."""
         if self.thrust is None:
             return
@@ -345,7 +386,7 @@ class Panel:
             if np.linalg.norm(b - a) < 1e-4:
                 continue
             sat = self.saturated is not None and self.saturated[k, side]
-            a2, b2 = self._toward_camera(np.stack([a, b]), dist, cam)
+            a2, b2 = self._toward_camera(np.stack([a, b]), dist)
             g = self._add_geom(
                 self.mj.mjtGeom.mjGEOM_ARROW,
                 _RGBA_SATURATED if sat else _RGBA_THRUST,
@@ -388,10 +429,16 @@ class Panel:
         return rgba
 
     def _update_scene(self, camera, categories) -> None:
-        """The model's geoms at ``self.data`` seen from ``camera`` into ``self.scene``."""
+        """The model's geoms at ``self.data`` seen from ``camera`` into ``self.scene``, and
+        that camera as MuJoCo made it (``self.glcam``, ``self.eye`` [3])."""
         self.mj.mjv_updateScene(
             self.model, self.data, self.option, None, camera, categories, self.scene
         )
+        self._read_camera()
+
+    def _read_camera(self) -> None:
+        self.glcam = scene_camera(self.scene)
+        self.eye = np.array(self.glcam.pos, float)
 
     # -- per frame --------------------------------------------------------------------------
     @property
@@ -404,19 +451,21 @@ class Panel:
         k = min(k, self.nframes - 1)
         self.twin.set_state(self.data, self.xs[k])
         mujoco.mj_forward(self.model, self.data)
+        if self.follow:
+            self.camera.lookat[:] = self.lookat[k]
         self._update_scene(self.camera, mujoco.mjtCatBit.mjCAT_ALL)
         self._mark_rotors(k)
         if self.backdrop_rgba is not None:
             self._add_backdrop(self.backdrop_rgba)
-        self._add_link(self.cam, self._LINK_Y)
+        self._add_link(self._LINK_Y)
         if self.options.show_paths:
             if self.options.grid:
-                self._add_grid()
-            self._add_paths(k)
-            self._add_rings(k, self.cam, self._RING_Y, _CIRCLE)
-        self._add_thrust(k, self.cam, self._LINK_Y)
+                self._add_paths(k, self.grid_lines)
+            self._add_paths(k, self.paths)
+            self._add_rings(k, self._RING_Y, _CIRCLE)
+        self._add_thrust(k, self._LINK_Y)
         self.canvas.render(self.scene)
-        if self.inset_cam >= 0:
+        if self.inset_cam >= 0 and not self.overview:
             self._render_inset(k)
         if self.options.overlay:
             rows = [("time", f"{self.times[k]:.2f} s")]
@@ -426,7 +475,10 @@ class Panel:
             if self.options.speed != 1.0:
                 rows.append(("speed", f"{self.options.speed:g}x"))
             self.overlay.draw(rows)
-        return self.canvas.read()
+        image = self.canvas.read()
+        if self.inset_cam >= 0 and self.overview:
+            self.overview_pixels.draw(image, k, self._overview_lines())
+        return image
 
     def _mark_rotors(self, k: int) -> None:
         """Rotors whose thrust is at 0 or at the limit in frame k drawn in red."""
@@ -438,6 +490,67 @@ class Panel:
             if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in self.rotor_geoms:
                 if self.saturated[k, self.rotor_geoms[g.objid]]:
                     g.rgba[:] = _RGBA_SATURATED
+
+    def _build_overview(self) -> Overview:
+        """The overview's background, rendered once: the world's static geoms, the sky,
+        the grid, the desired paths and their crosses, from the inset camera."""
+        mujoco = self.mj
+        self.twin.set_state(self.data, self.xs[0])
+        mujoco.mj_forward(self.model, self.data)
+        self._update_scene(self.inset_camera, mujoco.mjtCatBit.mjCAT_STATIC)
+        if self.backdrop_rgba is not None:
+            self._add_backdrop(self.backdrop_rgba, self.inset_rect)
+        if self.options.show_paths:
+            if self.options.grid:
+                self._add_paths(0, self.grid_lines, width=1.0)
+            self._add_paths(0, [p for p in self.paths if p.times is None], width=1.5)
+        self._render_in_rect()
+        r = self.inset_rect
+        buf = np.empty((r.height, r.width, 3), np.uint8)
+        mujoco.mjr_readPixels(buf, None, r, self.canvas.con)
+        flown = self._world(self.xs, False)
+        before = self._world(self.x[self.t < self.times[0]], False)
+        width = 2 if self.options.show_paths else 0
+        return Overview(
+            self.glcam,
+            (r.left, r.bottom, r.width, r.height),
+            self.inset_border,
+            np.ascontiguousarray(buf[::-1]),
+            flown,
+            _RGBA_FLOWN,
+            width,
+            before=before if width else None,
+        )
+
+    def _overview_lines(self) -> list[tuple[np.ndarray, np.ndarray, int]]:
+        """The drone now (its arm, link and load) and the outline of the main view, in the
+        report's plane, for the overview: [(points [P, 3], rgba, width px)]."""
+        data, twin = self.data, self.twin
+        arm = data.site_xpos[self.rotor_sites]
+        link = np.stack([data.xanchor[twin.joint_ids[2]], data.xipos[twin.load_body]])
+        h = half_height(self.glcam, self.camera.distance)
+        w = h * self.options.width / self.options.height
+        right, up = camera_axes(self.glcam)[:, 0], camera_axes(self.glcam)[:, 1]
+        centre = np.array(self.camera.lookat)
+        corners = [(-1, -1), (1, -1), (1, 1), (-1, 1), (-1, -1)]
+        box = np.array([centre + sx * w * right + sy * h * up for sx, sy in corners])
+        return [
+            (box, _RGBA_VIEW, 1),
+            (link, _RGBA_LINK, 1),
+            (arm, _RGBA_LINK, 2),
+            (link[1:], _RGBA_LOAD, 3),
+        ]
+
+    def _render_in_rect(self) -> None:
+        """The scene into the inset rectangle with its border, without shadows or
+        reflections (each another pass over the scene)."""
+        mujoco, scene = self.mj, self.scene
+        self._set_costly_flags(False, False)
+        scene.framewidth = self.inset_border
+        scene.framergb[:] = _RGBA_BORDER[:3]
+        mujoco.mjr_render(self.inset_rect, scene, self.canvas.con)
+        scene.framewidth = 0
+        self._set_costly_flags(self.options.shadows, self.options.reflection)
 
     def _render_inset(self, k: int) -> None:
         """The close-up: the scene from the inset camera in its rectangle, framed by MuJoCo.
@@ -451,7 +564,7 @@ class Panel:
         the link rod's capsule left to the link line, which is drawn anyway. About half the
         cost of the plain second pass: ~1 ms per frame at 640 x 480.
         """
-        mujoco, cam, scene = self.mj, self.inset_cam, self.scene
+        mujoco, scene = self.mj, self.scene
         self._update_scene(
             self.inset_camera, mujoco.mjtCatBit.mjCAT_DYNAMIC | mujoco.mjtCatBit.mjCAT_DECOR
         )
@@ -463,17 +576,12 @@ class Panel:
             elif g.rgba[3] < 1.0:
                 g.rgba[3] = 1.0
         if self.backdrop_rgba is not None:
-            self._add_backdrop(self.backdrop_rgba, cam, self.inset_rect)
-        self._add_link(cam, self._INSET_LINK_Y)
-        self._add_thrust(k, cam, self._INSET_LINK_Y)
+            self._add_backdrop(self.backdrop_rgba, self.inset_rect)
+        self._add_link(self._INSET_LINK_Y)
+        self._add_thrust(k, self._INSET_LINK_Y)
         if self.options.show_paths:
-            self._add_rings(k, cam, self._INSET_RING_Y, _CIRCLE_INSET)
-        self._set_costly_flags(False, False)
-        scene.framewidth = self.inset_border
-        scene.framergb[:] = _RGBA_BORDER[:3]
-        mujoco.mjr_render(self.inset_rect, scene, self.canvas.con)
-        scene.framewidth = 0
-        self._set_costly_flags(self.options.shadows, self.options.reflection)
+            self._add_rings(k, self._INSET_RING_Y, _CIRCLE_INSET)
+        self._render_in_rect()
 
     def _add_geom(self, kind, rgba, size, pos, mat=None):
         """Append a user geom to the scene; None when the scene is full."""
@@ -490,73 +598,74 @@ class Panel:
         if g is not None:
             self.mj.mjv_connector(g, self.mj.mjtGeom.mjGEOM_LINE, width, a, b)
 
-    def _add_backdrop(self, rgba, cam: int | None = None, rect=None) -> None:
-        """A plate facing camera cam (default: the main one) just inside the far plane, in
-        the sky's colour, filling a viewport rect (default: the frame).
+    def _add_backdrop(self, rgba, rect=None) -> None:
+        """A plate facing the scene's camera just inside the far plane, in the sky's
+        colour, filling a viewport rect (default: the frame).
 
         It stands in for the skybox, which costs more than the rest of the frame on a
-        software rasterizer; it follows the camera, so it works with tracking cameras too.
+        software rasterizer; it follows the camera, so it works with moving cameras too.
         """
-        model, data = self.model, self.data
-        cam = self.cam if cam is None else cam
-        rect = self.canvas.rect if rect is None else rect
-        depth = 0.9 * model.vis.map.zfar * model.stat.extent
-        xmat = data.cam_xmat[cam].reshape(3, 3)  # columns: the camera's axes (it looks along -z)
-        if model.cam_projection[cam] == self.mj.mjtProjection.mjPROJ_ORTHOGRAPHIC:
-            half_h = 0.5 * model.cam_fovy[cam]
-        else:
-            half_h = depth * math.tan(math.radians(model.cam_fovy[cam]) / 2)
-        half_w = half_h * rect.width / rect.height
-        size = np.array([1.1 * half_w, 1.1 * half_h, 1e-3 * depth])
-        pos = data.cam_xpos[cam] - depth * xmat[:, 2]
-        g = self._add_geom(self.mj.mjtGeom.mjGEOM_BOX, rgba, size, pos, xmat.ravel())
+        g = self._add_geom(self.mj.mjtGeom.mjGEOM_BOX, rgba, _ZERO3, _ZERO3)
         if g is not None:
+            self._place_backdrop(g, self.canvas.rect if rect is None else rect)
             g.emission = self._BACKDROP_EMISSION
             g.specular = g.shininess = g.reflectance = 0.0
             g.castshadow = 0
 
-    def _add_link(self, cam: int, dist: float) -> None:
-        """Draw the link as a line dist [m] towards camera cam: its capsule (~1 px wide)
+    def _place_backdrop(self, g, rect) -> None:
+        """Move the backdrop geom g in front of the scene's camera, to fill rect."""
+        model = self.model
+        depth = 0.9 * model.vis.map.zfar * model.stat.extent
+        axes = camera_axes(self.glcam)
+        half_h = half_height(self.glcam, depth)
+        half_w = half_h * rect.width / rect.height
+        g.size[:] = (1.1 * half_w, 1.1 * half_h, 1e-3 * depth)
+        g.pos[:] = self.eye + depth * np.asarray(self.glcam.forward)
+        g.mat[:] = axes.reshape(g.mat.shape)
+
+    def _add_link(self, dist: float) -> None:
+        """Draw the link as a line dist [m] towards the camera: its capsule (~1 px wide)
         breaks up without antialiasing."""
         data = self.data
         a, b = self._toward_camera(
             np.stack([data.xanchor[self.twin.joint_ids[2]], data.xipos[self.twin.load_body]]),
             dist,
-            cam,
         )
         self._add_line(_RGBA_LINK, max(1.5, 0.6 * self.line_w), a, b)
 
-    def _add_paths(self, k: int) -> None:
-        for path in self.paths:
+    def _add_paths(self, k: int, paths: list[_Path], width: float | None = None) -> None:
+        """Paths as seen at frame k, each moved its dist towards the camera (width [px]:
+        instead of their own); the flown trail up to the current time and then to the
+        drone."""
+        for path in paths:
             pts = path.points
-            if path.times is None:
-                for i in range(pts.shape[0] - 1):
-                    self._add_line(path.rgba, path.width, pts[i], pts[i + 1])
-            else:  # the flown trail, up to the current time
+            if path.times is not None:  # the flown trail, up to the current time
                 j = int(np.searchsorted(path.times, self.times[k], side="right"))
-                for i in range(j - 1):
-                    self._add_line(path.rgba, path.width, pts[i], pts[i + 1])
-                if j >= 1:
-                    now = self._world(self.xs[k : k + 1], False, self._Y_FLOWN)[0]
-                    self._add_line(path.rgba, path.width, pts[j - 1], now)
+                if j == 0:
+                    continue
+                pts = np.concatenate([pts[:j], self._world(self.xs[k : k + 1], False)])
+            pts = self._toward_camera(pts, path.dist)
+            w = path.width if width is None else min(width, path.width)
+            for i in range(pts.shape[0] - 1):
+                self._add_line(path.rgba, w, pts[i], pts[i + 1])
 
-    def _add_rings(self, k: int, cam: int, dist: float, circle: np.ndarray) -> None:
+    def _add_rings(self, k: int, dist: float, circle: np.ndarray) -> None:
         """Target rings (polygons circle [P, 3] of radius 1) at frame k, moved dist [m]
-        towards camera cam (in front of the drone in the main view, so they stay visible
+        towards the camera (in front of the drone in the main view, so they stay visible
         when it is on target)."""
         for xs, rgba, radius in ((self.xs_ref, _RGBA_REF, 0.045), (self.xs_opt, _RGBA_OPT, 0.03)):
             if xs is not None:
                 centre = self._world(xs[k : k + 1], False)[0]
-                ring = self._toward_camera(centre + radius * circle, dist, cam)
+                ring = self._toward_camera(centre + radius * circle, dist)
                 for i in range(ring.shape[0] - 1):
                     self._add_line(rgba, self.line_w, ring[i], ring[i + 1])
 
-    def _toward_camera(self, points: np.ndarray, dist: float, cam: int) -> np.ndarray:
-        """Points [..., 3] moved dist [m] towards camera cam along their rays (same pixels)."""
-        eye = self.data.cam_xpos[cam]
-        ray = points - eye
+    def _toward_camera(self, points: np.ndarray, dist: float) -> np.ndarray:
+        """Points [..., 3] moved dist [m] towards the scene's camera along their rays (same
+        pixels)."""
+        ray = points - self.eye
         depth = np.linalg.norm(ray, axis=-1, keepdims=True)
-        return eye + ray * (1.0 - dist / depth)
+        return self.eye + ray * (1.0 - dist / depth)
 
     def close(self) -> None:
         self.canvas.close()
@@ -574,13 +683,13 @@ def resolve_model(model, camera: str, where: str = "") -> mujoco.MjModel:
     elif not isinstance(model, mujoco.MjModel):
         raise InputError(f"{pre}model must be a mujoco.MjModel or None, got {type(model).__name__}")
     TwinMap(model)  # the joints and actuators quadmj needs, named in the error if missing
-    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
+    if camera != FOLLOW and mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera) < 0:
         names = [
             mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) or f"#{i}"
             for i in range(model.ncam)
         ]
         raise InputError(
             f"{pre}VideoOptions.camera: the model has no camera named {camera!r} "
-            f"(it has: {', '.join(names) or 'none'})"
+            f"(it has: {', '.join(names) or 'none'}); {FOLLOW!r} is quadmj's following view"
         )
     return model
