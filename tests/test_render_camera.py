@@ -285,3 +285,41 @@ def test_the_overview_trail_lies_on_the_path_mujoco_drew(twin_model):
         )
     finally:
         panel.close()
+
+
+@pytest.mark.gl
+@requires_gl
+@pytest.mark.parametrize(
+    ("size", "verdict"),
+    [
+        ((640, 480), "tracked"),
+        ((320, 240), "not tracked (2 of 3)"),
+        ((160, 120), "tracked"),  # the text box is wider than the frame
+        ((640, 480), "tracked \u00b1 1 mm"),  # not ASCII
+    ],
+)
+def test_the_overlay_painted_by_numpy_is_the_one_mujoco_draws(twin_model, size, verdict):
+    """``Overlay.composite`` (after the frame is read) against ``Overlay.draw`` (MuJoCo's
+    mjr_rectangle / mjr_text in the GL pass): the same text pixels, the translucent boxes
+    within 1 level of 255. A box that does not fit the frame falls back to MuJoCo's."""
+    t = np.arange(0.0, 1.0 + 1e-9, 0.01)
+    x = np.zeros((t.size, 8))
+    x[:, 0] = 0.4 * t
+    labels = {"controller": "MPC (OSQP)", "plant": "MuJoCo", "verdict": verdict}
+    opts = render.VideoOptions(width=size[0], height=size[1], fps=4.0, speed=2.0)
+    panel = scene.Panel(twin_model, x, t, x, x, labels, opts)
+    try:
+        for k in (0, panel.nframes - 1):
+            panel.overlay_in_gl = True
+            by_gl = panel.frame(k).astype(int)
+            panel.overlay_in_gl = False
+            by_numpy = panel.frame(k).astype(int)
+            assert np.abs(by_gl - by_numpy).max() <= 1
+            ops = panel.overlay.layout(panel._overlay_rows(k))
+            text = [op for op in ops if op[0] == "text" and op[1].strip()]
+            assert len(text) >= 8
+        fallback = size[0] < 320 or not verdict.isascii()
+        assert panel.overlay.can_composite(ops) is not fallback
+        assert (panel.overlay.glyphs is None) is fallback  # painted by numpy, or not
+    finally:
+        panel.close()

@@ -227,6 +227,10 @@ class Canvas:
         self.rect = mujoco.MjrRect(0, 0, width, height)
         self.buf = np.empty((height, width, 3), np.uint8)
 
+    def make_current(self) -> None:
+        """Make this canvas's GL context the calling thread's current one."""
+        self.gl.make_current()
+
     def render(self, scene) -> None:
         """Draw the scene (text and rectangles may follow, then ``read``)."""
         self.gl.make_current()

@@ -191,6 +191,9 @@ class Panel:
     _INSET_LINK_Y = 0.002
     _GRID_Y = -0.08  # the grid: just behind the drone's plane
     _BACKDROP_EMISSION = 20.0  # makes the backdrop's colour ~95 % emission, ~5 % lighting
+    # The text boxes painted by MuJoCo in the GL pass (True) or, the same pixels, by numpy
+    # into the frame read back (``Overlay.composite``, ~2 ms faster per frame).
+    overlay_in_gl = False
 
     def __init__(
         self, model, x, t, x_ref, x_opt, labels, options: VideoOptions, u=None, rotor_max=None
@@ -467,18 +470,28 @@ class Panel:
         self.canvas.render(self.scene)
         if self.inset_cam >= 0 and not self.overview:
             self._render_inset(k)
+        ops, in_gl = None, self.overlay_in_gl
         if self.options.overlay:
-            rows = [("time", f"{self.times[k]:.2f} s")]
-            rows += list(self.labels.items())
-            if self.error is not None:
-                rows.append((f"error vs {self.error_name}", f"{1e3 * self.error[k]:.1f} mm"))
-            if self.options.speed != 1.0:
-                rows.append(("speed", f"{self.options.speed:g}x"))
-            self.overlay.draw(rows)
+            rows = self._overlay_rows(k)
+            ops = self.overlay.layout(rows)
+            in_gl = in_gl or not self.overlay.can_composite(ops)
+            if in_gl:
+                self.overlay.draw(rows, ops)
         image = self.canvas.read()
+        if ops is not None and not in_gl:
+            self.overlay.composite(image, ops)
         if self.inset_cam >= 0 and self.overview:
             self.overview_pixels.draw(image, k, self._overview_lines())
         return image
+
+    def _overlay_rows(self, k: int) -> list[tuple[str, str]]:
+        rows = [("time", f"{self.times[k]:.2f} s")]
+        rows += list(self.labels.items())
+        if self.error is not None:
+            rows.append((f"error vs {self.error_name}", f"{1e3 * self.error[k]:.1f} mm"))
+        if self.options.speed != 1.0:
+            rows.append(("speed", f"{self.options.speed:g}x"))
+        return rows
 
     def _mark_rotors(self, k: int) -> None:
         """Rotors whose thrust is at 0 or at the limit in frame k drawn in red."""
