@@ -75,7 +75,10 @@ class VideoOptions:
       inset_scale: the inset's size as a fraction of the frame's, in (0, 0.5]: 0.3 gives
         192 x 144 px in a 640 x 480 frame.
       crf: H.264 constant rate factor, 0 (lossless) .. 51 (worst); ~18-23 is visually clean.
-      preset: x264 speed preset (``ultrafast`` .. ``veryslow``).
+      preset: x264 speed preset (``ultrafast`` .. ``veryslow``). ``ultrafast`` by default:
+        at the same crf it is the closest to the rendered frames (an 8 s piece of task 2:
+        PSNR 51.7 dB, SSIM 0.9969, against 45.9 dB, 0.9935 with ``veryfast``) for ~40 %
+        of the encoder's CPU time, in a file ~4x larger (~0.2 MB per second of video).
       speed: playback speed, > 0: 2.0 plays 2 s of simulation per second of video (half
         the frames to render).
       window: (t0, t1) [s], film only that part of the flight (None: all of it).
@@ -98,7 +101,7 @@ class VideoOptions:
     inset: bool = True
     inset_scale: float = 0.3
     crf: float = 20.0
-    preset: str = "veryfast"
+    preset: str = "ultrafast"
     speed: float = 1.0
     window: tuple[float, float] | None = None
     thrust_arrows: bool = True
