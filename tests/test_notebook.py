@@ -111,3 +111,50 @@ def test_show_rejects_what_is_not_a_run(tmp_path):
         quadmj.show(tmp_path)
     with pytest.raises(InputError, match="show expects a TrackRun"):
         quadmj.show(42)
+
+
+CELLS = {
+    # quadmj first, nothing else: show imports quadmj.render, which picks the backend
+    # before mujoco loads, and renders in this process
+    "quadmj first": (
+        "import os, sys, quadmj\n"
+        "assert 'quadmj.render' not in sys.modules and 'mujoco' not in sys.modules\n"
+        "video = quadmj.show(PATH)\n"
+        "assert os.environ['MUJOCO_GL'] == 'egl'\n"
+    ),
+    # mujoco after quadmj, before show: glfw without a display, show renders elsewhere
+    "mujoco between": (
+        "import os, quadmj, mujoco\n"
+        "video = quadmj.show(PATH)\n"
+        "assert 'MUJOCO_GL' not in os.environ\n"
+    ),
+}
+
+
+@pytest.mark.parametrize("order", sorted(CELLS))
+def test_show_works_from_a_plain_import_quadmj(tmp_path, order):
+    """``import quadmj; quadmj.show(path)`` with no other import, in a fresh process
+    without MUJOCO_GL or a display, whichever of quadmj and mujoco comes first."""
+    _gl_or_skip()
+    t = np.arange(0.0, 1.0 + 1e-9, 0.01)
+    x = np.zeros((t.size, 8))
+    x[:, 0], x[:, 1] = t, 0.5 * t
+    np.savez(tmp_path / "closed_loop.npz", t=t, x=x, x_ref=x)
+    script = f"PATH = {str(tmp_path / 'closed_loop.npz')!r}\n{CELLS[order]}"
+    script += "print(video._repr_html_())\n"
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    proc = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and "GLFWError" not in proc.stderr
+    data = re.search(r"base64,([A-Za-z0-9+/=]+)", proc.stdout).group(1)
+    mp4 = tmp_path / "shown.mp4"
+    mp4.write_bytes(base64.b64decode(data))
+    frame = _last_frame(mp4)
+    assert frame.shape == (480, 640, 3) and _pixels_near(frame, REF_RGB) > 100
