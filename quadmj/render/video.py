@@ -88,6 +88,11 @@ def _widen_pipe(pipe, frame_bytes: int) -> None:
             return
 
 
+def _raw(frame: np.ndarray) -> memoryview:
+    """The frame's bytes for the pipe, without a copy when it is C-contiguous."""
+    return memoryview(np.ascontiguousarray(frame)).cast("B")
+
+
 def _check_frame(frame) -> np.ndarray:
     frame = np.asarray(frame)
     if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
@@ -170,7 +175,7 @@ def _encode(tmp: pathlib.Path, first: np.ndarray, rest, *, fps: float, options) 
     try:
         _widen_pipe(proc.stdin, first.nbytes)
         try:
-            proc.stdin.write(first.tobytes())
+            proc.stdin.write(_raw(first))
             for frame in rest:
                 frame = np.asarray(frame)
                 if frame.shape != first.shape or frame.dtype != np.uint8:
@@ -178,7 +183,7 @@ def _encode(tmp: pathlib.Path, first: np.ndarray, rest, *, fps: float, options) 
                         f"frame sizes do not match: {frame.dtype} {frame.shape} after "
                         f"{first.dtype} {first.shape}"
                     )
-                proc.stdin.write(np.ascontiguousarray(frame).tobytes())
+                proc.stdin.write(_raw(frame))
             proc.stdin.close()
         except BrokenPipeError:
             pass  # ffmpeg stopped: its return code and message below say why
