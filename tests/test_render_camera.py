@@ -323,3 +323,29 @@ def test_the_overlay_painted_by_numpy_is_the_one_mujoco_draws(twin_model, size, 
         assert (panel.overlay.glyphs is None) is fallback  # painted by numpy, or not
     finally:
         panel.close()
+
+
+@pytest.mark.gl
+@requires_gl
+def test_the_grid_is_metric_in_the_report_plane_of_the_follow_view(twin_model):
+    """The grid is drawn behind the drone without parallax: its lines are where the
+    report's plane has x = 0.5 m, 1.0 m and z = 0, 0.5 m, through MuJoCo's camera (with a
+    camera 0.97 m away, 8 cm of depth would move them by 8 %: ~10 px here)."""
+    t = np.arange(0.0, 1.0 + 1e-9, 0.01)
+    x = np.tile(state((0.7, 0.4)), (t.size, 1))
+    opts = render.VideoOptions(width=W, height=H, fps=1.0, overlay=False, inset=False)
+    panel = scene.Panel(twin_model, x, t, x, None, {}, opts)
+    try:
+        img = panel.frame(0)
+        glcam = camera.scene_camera(panel.scene)
+        grid = np.all(np.abs(img.astype(int) - np.asarray(scene._RGBA_GRID[:3]) * 255) < 12, axis=2)
+        cols = np.flatnonzero(grid[5:40].mean(axis=0) > 0.8) + 0.5  # vertical lines, top rows
+        rows = np.flatnonzero(grid[:, 5:60].mean(axis=1) > 0.8) + 0.5  # horizontal, left
+        expect_cols = pinhole(glcam, [[0.5, 0, 0.4], [1.0, 0, 0.4]], W, H)[:, 0]
+        expect_rows = pinhole(glcam, [[0.3, 0, 0.0], [0.3, 0, 0.5]], W, H)[:, 1]
+        for found, expected in ((cols, expect_cols), (rows, expect_rows)):
+            assert len(found) >= 2
+            for e in expected:
+                assert np.abs(found - e).min() <= 1.0
+    finally:
+        panel.close()
