@@ -9,6 +9,7 @@ the optimal path in the overview's background).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -349,3 +350,23 @@ def test_the_grid_is_metric_in_the_report_plane_of_the_follow_view(twin_model):
                 assert np.abs(found - e).min() <= 1.0
     finally:
         panel.close()
+
+
+@pytest.mark.gl
+@requires_gl
+def test_a_longer_link_widens_the_follow_view():
+    """A variant with a 0.8 m link: four link lengths of the plane are shown (the default
+    0.8 m could not hold drone and load), so both stay well inside the frame."""
+    from quadmj.variants import Mismatch, make_variant
+
+    model = make_variant(Mismatch(link_length=4.0))
+    assert camera.follow_height(0.8) == pytest.approx(3.2) and camera.follow_height(0.2) == 0.8
+    big = dataclasses.replace(ALONE, width=640, height=480)
+    frames = render.render_frames(
+        state((1.0, 0.5), alpha=0.4)[None], t=np.zeros(1), model=model, options=big
+    )
+    img = next(iter(frames))
+    for rgb in (ROTOR, LOAD):
+        pts = pixels_like(img, rgb)
+        assert len(pts) > 3
+        assert pts[:, 0].min() > 48 and pts[:, 0].max() < 480 - 48

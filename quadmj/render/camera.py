@@ -2,8 +2,9 @@
 
 ``follow`` (the default main view) is not a camera of the model: it is MuJoCo's free camera
 (``mjCAMERA_FREE``) looking along +y (azimuth 90 deg, elevation 0) at the report's plane,
-at the distance that shows ``FOLLOW_HEIGHT`` metres of that plane from the bottom of the
-frame to the top (the model's ``visual/global/fovy``). Per frame its look-at point is the
+at the distance that shows ``follow_height(L)`` metres of that plane from the bottom of
+the frame to the top (the model's ``visual/global/fovy``): ``FOLLOW_HEIGHT``, or four link
+lengths L for a longer link (a variant). Per frame its look-at point is the
 midpoint of the drone and the load, smoothed over the frames by a Gaussian of
 ``FOLLOW_SIGMA`` seconds of flight (centred: the whole flight is known, so the camera
 neither lags nor shakes with the swing), then moved the least so that both stay at least
@@ -23,10 +24,12 @@ import numpy as np
 __all__ = [
     "FOLLOW",
     "FOLLOW_HEIGHT",
+    "FOLLOW_LINKS",
     "FOLLOW_MARGIN",
     "FOLLOW_SIGMA",
     "follow_centres",
     "follow_distance",
+    "follow_height",
     "scene_camera",
 ]
 
@@ -34,6 +37,12 @@ FOLLOW = "follow"  # the name of the follow view in ``VideoOptions.camera``
 FOLLOW_HEIGHT = 0.8  # m of the report's plane from the frame's bottom to its top
 FOLLOW_SIGMA = 0.5  # s, the smoothing of the look-at point
 FOLLOW_MARGIN = 0.1  # of the visible height, kept between drone or load and the frame edge
+FOLLOW_LINKS = 4.0  # a longer link: the visible height in link lengths
+
+
+def follow_height(link: float) -> float:
+    """Visible height [m] of the follow view for a link of length link [m]."""
+    return max(FOLLOW_HEIGHT, FOLLOW_LINKS * link)
 
 
 def follow_distance(model, visible_height: float = FOLLOW_HEIGHT) -> float:

@@ -24,10 +24,11 @@ from quadmj.errors import InputError
 from quadmj.render.backend import Canvas
 from quadmj.render.camera import (
     FOLLOW,
-    FOLLOW_HEIGHT,
+    FOLLOW_MARGIN,
     camera_axes,
     follow_centres,
     follow_distance,
+    follow_height,
     half_height,
     scene_camera,
 )
@@ -269,11 +270,13 @@ class Panel:
             return camera
         camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         camera.azimuth, camera.elevation = 90.0, 0.0  # along +y, level
-        camera.distance = follow_distance(self.model)
+        height = follow_height(self.link)
+        camera.distance = follow_distance(self.model, height)
         opts = self.options
-        half = (0.5 * FOLLOW_HEIGHT * opts.width / opts.height, 0.5 * FOLLOW_HEIGHT)
+        half = (0.5 * height * opts.width / opts.height, 0.5 * height)
         drone, load = (self._world(self.xs, load)[:, [0, 2]] for load in (False, True))
-        centres = follow_centres(drone, load, opts.speed / opts.fps, half=half)
+        margin = FOLLOW_MARGIN * height
+        centres = follow_centres(drone, load, opts.speed / opts.fps, half=half, margin=margin)
         self.lookat = np.column_stack(
             [centres[:, 0], np.full(len(centres), self.y0), centres[:, 1]]
         )
