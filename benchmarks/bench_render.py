@@ -2,7 +2,7 @@
 
 Usage:
   python benchmarks/bench_render.py [closed_loop.npz] [--width 640] [--height 480] [--fps 30]
-      [--out DIR] [--shadows off,on] [--inset on] [--repeat 1]
+      [--out DIR] [--shadows off,on] [--inset on] [--repeat 1] [--camera follow]
 
 The npz (optional) holds t [N], x [N, 8] and optionally x_opt, x_ref [N, 8]; without it a
 plausible flight is synthesized: hover at (0, 0), a poly5 move of (xp, yp) to (2, 1) between
@@ -134,6 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeat", type=int, default=1, help="runs of each setting (default 1)")
     parser.add_argument("--preset", default=None, help="x264 preset (default: VideoOptions')")
     parser.add_argument(
+        "--camera", default=None, help="main view: follow (default) or a camera of the model"
+    )
+    parser.add_argument(
         "--crf", type=float, default=None, help="H.264 CRF (default: VideoOptions')"
     )
     args = parser.parse_args(argv)
@@ -148,13 +151,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{source}: {duration:g} s, {len(flight['t'])} samples; {reason}")
     defaults = render.VideoOptions()
     print(
-        f"{args.width}x{args.height} at {args.fps:g} fps, H.264 yuv420p, preset "
+        f"{args.width}x{args.height} at {args.fps:g} fps, camera "
+        f"{args.camera or defaults.camera}, H.264 yuv420p, preset "
         f"{args.preset or defaults.preset}, crf {args.crf or defaults.crf:g}"
     )
     with tempfile.TemporaryDirectory() as tmp:
         outdir = args.out or pathlib.Path(tmp)
         outdir.mkdir(parents=True, exist_ok=True)
-        codec = {k: v for k, v in (("preset", args.preset), ("crf", args.crf)) if v is not None}
+        given = (("preset", args.preset), ("crf", args.crf), ("camera", args.camera))
+        codec = {k: v for k, v in given if v is not None}
         settings = [
             (s.strip() == "on", i.strip() == "on")
             for s in args.shadows.split(",")

@@ -4,8 +4,10 @@ One module per concern:
 
   backend   which OpenGL backend MuJoCo uses (``select_gl_backend``), the offscreen canvas
   options   ``VideoOptions``, ``frame_times`` and the checks of what is filmed
+  camera    the follow view (the default main camera), MuJoCo's camera of a picture
   scene     one panel: the MuJoCo scene of a flight per frame, its paths and markers
-  overlay   the text box, the legend, the verdict, where the close-up inset goes
+  overview  the follow view's inset: the whole flight, rendered once, the trail per frame
+  overlay   the text box, the legend, the verdict, where the inset goes
   video     MP4 encoding through an ffmpeg process (atomic), ``probe_video``
   frames    ``render_frames``, ``render_video``, ``render_side_by_side``
 

@@ -5,9 +5,13 @@ a flight is X: [N, 8] at sample times t: [N] (s, strictly increasing). The repor
 MuJoCo's x-z plane: the drone sits at world (xp, y0, yp) and the load at
 (xp + L sin(alpha), y0, yp - L cos(alpha)), with y0 and L read from the model.
 
-A frame is the view of ``VideoOptions.camera`` with the paths, then (``VideoOptions.inset``)
-a close-up of the drone and load from the model's ``track`` camera in a bordered rectangle
-at the bottom, then the overlay (``quadmj.render.overlay``), all drawn in one GL pass.
+A frame is the view of ``VideoOptions.camera`` (the follow view of ``quadmj.render.camera``
+or a camera of the model) with the paths, drawn by MuJoCo; under a camera of the model the
+close-up inset (``VideoOptions.inset``: the drone and load from the model's ``track``
+camera in a bordered rectangle at the bottom) in the same GL pass. Then, into the frame
+read back, the overlay (``quadmj.render.overlay``) and, under the follow view, the
+overview inset (``quadmj.render.overview``). Whatever is drawn in the scene is placed
+with MuJoCo's camera of that picture (``camera.scene_camera``).
 With the applied inputs u and the rotor limit, a rotor whose thrust
 (Fl, Fr) = ((Fs - Fd) / 2, (Fs + Fd) / 2) is within 1e-6 N of 0 or of the limit (or beyond)
 is drawn red in that frame.
