@@ -38,7 +38,8 @@ from quadmj.io import parse_pairs
 from quadmj.model import NX, STATE_NAMES, check_dt, rollout_into
 from quadmj.params import Params
 from quadmj.rotors import clip_rotors
-from quadmj.twin import TwinMap
+from quadmj.tracking import LQRController, _lqr_step
+from quadmj.twin import TwinMap, _state
 from quadmj.variants import Mismatch, make_variant
 
 __all__ = [
@@ -210,9 +211,9 @@ class MujocoPlant:
                 params=params if model is None else None,
                 rotor_limits=rotor_limits,
             )
-        self.map = TwinMap(self.model)
-        self.rotor_max = self.map.rotor_max
         self.data = mujoco.MjData(self.model)
+        self.map = TwinMap(self.model, data=self.data)
+        self.rotor_max = self.map.rotor_max
         ratio = self.dt / self.model.opt.timestep
         self.substeps = round(ratio)
         if self.substeps < 1 or abs(ratio - self.substeps) > 1e-6 * ratio:
@@ -441,6 +442,7 @@ def run_closed_loop(
     progress=None,
     sensors=None,
     estimator=None,
+    fast: bool = True,
 ) -> ClosedLoop:
     """Run ``controller`` on ``plant`` from x0 for ``steps`` control periods (default:
     the whole optimal trajectory, len(u_opt)). The run stops as "diverged" when the state
@@ -449,7 +451,12 @@ def run_closed_loop(
     every 100 steps (for a progress bar). ``sensors`` (``quadmj.sensors.Sensors``) and
     ``estimator`` (e.g. ``quadmj.estimation.ExtendedKalmanFilter``, started at x_opt[0]):
     the controller reads the estimate from the plant's measurements instead of the true
-    state (``noise_std`` is then unused)."""
+    state (``noise_std`` is then unused).
+
+    ``fast``: the LQR on a MuJoCo plant without gusts, force disturbances or sensors runs
+    each control period as ONE compiled call (state, divergence check, noise, LQR law,
+    ctrl, log row; ``_run_fused``) around ``mj_step``: the same arithmetic in the same
+    order as the general loop (``fast=False``), so the same closed loop bit for bit."""
     x_opt = np.asarray(x_opt, dtype=float)
     u_opt = np.asarray(u_opt, dtype=float)
     steps = len(u_opt) if steps is None else int(steps)
@@ -474,6 +481,11 @@ def run_closed_loop(
         fb = OutputFeedback(sensors, estimator, steps)
         fb.start(x_opt[0], seed)
     status, message, done = "ok", f"{steps} steps", steps
+    if fast and fb is None and _fusable(plant, controller):
+        return _run_fused(
+            plant, controller, x_opt=x_opt, u_opt=u_opt, steps=steps, bounds=bounds,
+            std=std if noisy else None, rng=rng, progress=progress,
+        )  # fmt: skip
     t_wall = time.perf_counter()
     for k in range(steps):
         x = plant.state()
@@ -534,6 +546,152 @@ def run_closed_loop(
         weight=getattr(plant, "weight", None),
         **(fb.arrays(n) if fb is not None else {}),
     )
+
+
+def _fusable(plant, controller) -> bool:
+    """The fused loop covers the LQR on a MuJoCo plant with no gusts or force disturbances
+    (those are written per period in Python; the general loop runs them)."""
+    return (
+        type(plant) is MujocoPlant
+        and type(controller) is LQRController
+        and not plant.mismatch.is_gusty
+        and not plant.disturbances
+    )
+
+
+# The fused period's work vector: the constants of a run (addresses as floats), then the
+# LQR's memory (_P_MEM: z [2], u [2], (saturated, excess) of the step, saturated steps,
+# max excess). One vector, one argument: each argument costs the compiled call ~0.1 us.
+_P_QPOS, _P_DOF, _P_T, _P_R0, _P_CTRL, _P_GAIN, _P_RANGE = 0, 4, 8, 24, 28, 30, 32
+_P_BOUNDS, _P_LQR, _P_NOISY, _P_LAST, _P_MEM, _P_SIZE = 36, 39, 43, 44, 45, 53
+# Columns of the fused log [steps + 1, 20]: x, x_meas (holding the noise until the period
+# adds it to x), u (applied), u_cmd.
+_L_X, _L_XM, _L_U, _L_UC = 0, 8, 16, 18
+
+
+def _run_fused(plant, controller, *, x_opt, u_opt, steps, bounds, std, rng, progress):
+    """``run_closed_loop`` of an LQR on a MuJoCo plant (``_fusable``): per control period
+    one ``_fused_period`` call, then ``mj_step(model, data, nstep=substeps)``. Noise
+    (``std`` [8] or None) is drawn up front, [steps, 8] from ``rng``: the same numbers
+    as one draw of 8 per period."""
+    tm, model, data = plant.map, plant.model, plant.data
+    work = np.empty(_P_SIZE)
+    work[_P_QPOS : _P_QPOS + 4] = tm.qpos_adr
+    work[_P_DOF : _P_DOF + 4] = tm.dof_adr
+    work[_P_T : _P_T + 16] = tm.T.ravel()
+    work[_P_R0 : _P_R0 + 4] = tm.r0
+    work[_P_CTRL : _P_CTRL + 2] = tm.ctrl_ids
+    work[_P_GAIN : _P_GAIN + 2] = tm.gain
+    work[_P_RANGE : _P_RANGE + 4] = tm.thrust_range.ravel()
+    work[_P_BOUNDS : _P_BOUNDS + 3] = bounds["position"] ** 2, bounds["theta"], bounds["any"]
+    table, cfg = controller.kernel_tables()
+    work[_P_LQR : _P_LQR + 4] = cfg
+    work[_P_NOISY] = std is not None
+    work[_P_LAST] = len(x_opt) - 1
+    work[_P_MEM:] = 0.0
+    log = np.full((steps + 1, 20), np.nan)
+    if std is not None:
+        log[:steps, _L_XM : _L_XM + NX] = std * rng.standard_normal((steps, NX))
+    qpos, qvel, ctrl, nstep = data.qpos, data.qvel, data.ctrl, plant.substeps
+    step, period = mujoco.mj_step, _fused_period
+    status, message, done = "ok", f"{steps} steps", steps
+    t_wall = time.perf_counter()
+    for k in range(steps):
+        code = period(k, qpos, qvel, ctrl, work, table, x_opt, log)
+        if code:
+            status, done = "diverged", k
+            log[k + (code == 3) :, _L_XM : _L_XM + NX] = np.nan  # unused noise
+            x = log[k, _L_X : _L_X + NX]
+            if code == 1:
+                message = (
+                    f"the plant state is not finite at step {k}"
+                    if not np.all(np.isfinite(x))
+                    else f"the error leaves the divergence bounds (position "
+                    f"{bounds['position']:g} m, theta {bounds['theta']:g} rad) at t = "
+                    f"{k * plant.dt:g} s"
+                )
+            elif code == 2:
+                message = f"a state error exceeds {bounds['any']:g} at t = {k * plant.dt:g} s"
+            else:
+                message = f"the controller gave {work[_P_MEM + 2 : _P_MEM + 4]} at step {k}"
+            break
+        step(model, data, nstep=nstep)
+        if progress is not None and k % 100 == 0:
+            progress(k, steps)
+    for _ in range(done):  # the plant's clock, as its own step() advances it
+        plant.t += plant.dt
+    if done == steps:
+        x = plant.state()
+        log[steps, _L_X : _L_X + NX] = x
+        log[steps, _L_XM : _L_XM + NX] = x
+        if not np.all(np.isfinite(x)):
+            status, message = "diverged", "the plant state is not finite at the end"
+    wall = time.perf_counter() - t_wall
+    controller.kernel_done(work[_P_MEM:])
+    if progress is not None:
+        progress(steps, steps)
+    n = done + 1
+    return ClosedLoop(
+        t=np.arange(n) * plant.dt,
+        x=log[:n, _L_X : _L_X + NX].copy(),
+        x_meas=log[:n, _L_XM : _L_XM + NX].copy(),
+        u=log[: n - 1, _L_U : _L_U + 2].copy(),
+        x_opt=hold_last(x_opt, n),
+        u_opt=hold_last(u_opt, max(n - 1, 0)),
+        controller=controller.name,
+        plant=plant.name,
+        status=status,
+        message=message,
+        controller_stats=dict(controller.stats),
+        wall_time_s=wall,
+        u_cmd=log[: n - 1, _L_UC : _L_UC + 2].copy(),
+        rotor_max=plant.rotor_max,
+        weight=plant.weight,
+    )
+
+
+@numba.njit(cache=True)
+def _fused_period(k, qpos, qvel, ctrl, work, table, x_opt, log):  # pragma: no cover
+    """One control period of ``_run_fused`` (compiled): x from qpos/qvel (``twin._state``),
+    log row k, the divergence check (``_leaves_bounds``), x_meas = x + noise, the LQR
+    law (``tracking._lqr_step``) and its saturation statistics, the finite check, ctrl and
+    the applied input (``TwinMap.apply``). Returns 0 (go on: step the plant), or the
+    reason to stop: 1, 2 (``_leaves_bounds``), 3 (the controller's output not finite)."""
+    qa = work[_P_QPOS : _P_QPOS + 4].astype(np.int64)
+    da = work[_P_DOF : _P_DOF + 4].astype(np.int64)
+    T = work[_P_T : _P_T + 16].reshape(4, 4)
+    x = _state(qpos, qvel, qa, da, T, work[_P_R0 : _P_R0 + 4])
+    row = log[k]
+    row[_L_X : _L_X + 8] = x
+    last = int(work[_P_LAST])
+    code = _leaves_bounds(
+        x, x_opt[k if k < last else last], work[_P_BOUNDS], work[_P_BOUNDS + 1],
+        work[_P_BOUNDS + 2],
+    )  # fmt: skip
+    if code:
+        return code
+    xm = x + row[_L_XM : _L_XM + 8] if work[_P_NOISY] > 0.0 else x
+    row[_L_XM : _L_XM + 8] = xm
+    n = table.shape[0]
+    mem = work[_P_MEM:]
+    u, out = mem[2:4], mem[4:6]
+    _lqr_step(xm, table[k if k < n else n - 1], mem[0:2], work[_P_LQR : _P_LQR + 4], u, out)
+    if out[0] > 0.0:
+        mem[6] += 1.0
+        mem[7] = max(mem[7], out[1])
+    if not (math.isfinite(u[0]) and math.isfinite(u[1])):
+        return 3
+    row[_L_UC] = u[0]
+    row[_L_UC + 1] = u[1]
+    fs, fd = u[0], u[1]
+    fl, fr = 0.5 * (fs - fd), 0.5 * (fs + fd)
+    ctrl[int(work[_P_CTRL])] = fl / work[_P_GAIN]
+    ctrl[int(work[_P_CTRL + 1])] = fr / work[_P_GAIN + 1]
+    fl = min(max(fl, work[_P_RANGE]), work[_P_RANGE + 1])
+    fr = min(max(fr, work[_P_RANGE + 2]), work[_P_RANGE + 3])
+    row[_L_U] = fl + fr
+    row[_L_U + 1] = fr - fl
+    return 0
 
 
 @numba.njit(cache=True)

@@ -308,6 +308,20 @@ class LQRController:
         self._out = np.zeros(2)  # (saturated, excess) of the last step
         self.stats: dict = {"saturated_steps": 0, "max_limit_excess": 0.0}
 
+    def kernel_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """(table [steps, 10 + 2 n_e], cfg [4]) of the compiled step ``_lqr_step``, for a
+        closed loop that calls it from its own compiled code (``quadmj.sim``)."""
+        return self._table, self._cfg
+
+    def kernel_done(self, mem: np.ndarray) -> None:
+        """Take back the state of such a loop: mem = [z (2), u (2), (saturated, excess)
+        of the last step, saturated steps, max limit excess]."""
+        self.z[:] = mem[0:2]
+        self._u[:] = mem[2:4]
+        self._out[:] = mem[4:6]
+        self.stats["saturated_steps"] += int(mem[6])
+        self.stats["max_limit_excess"] = max(self.stats["max_limit_excess"], float(mem[7]))
+
     def __call__(self, t: int, x: np.ndarray) -> np.ndarray:
         k = t if t < len(self._table) else len(self._table) - 1
         _lqr_step(np.asarray(x, dtype=float), self._table[k], self.z, self._cfg, self._u, self._out)

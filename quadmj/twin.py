@@ -112,7 +112,10 @@ class TwinMap:
         *,
         joints: dict[str, str] | None = None,
         actuators: tuple[str, str] = DEFAULT_ACTUATORS,
+        data: mujoco.MjData | None = None,
     ) -> None:
+        """``data``: an MjData of ``model`` to compute the kinematics at qpos0 in (its
+        qpos is set to qpos0), instead of a new one (a plant passes its own)."""
         joints = dict(DEFAULT_JOINTS if joints is None else joints)
         if sorted(joints) != sorted(DEFAULT_JOINTS):
             raise InputError(f"joints must map exactly {sorted(DEFAULT_JOINTS)}, got {joints}")
@@ -156,7 +159,10 @@ class TwinMap:
         self.gain = gear[:, 2].copy()
 
         # Signs and offsets from the kinematics at qpos0.
-        data = mujoco.MjData(model)
+        if data is None:
+            data = mujoco.MjData(model)
+        else:
+            data.qpos[:] = model.qpos0
         mujoco.mj_kinematics(model, data)
         axes = data.xaxis[jid]
         world_dir = ((0, 1), (2, 1), (1, -1), (1, -1))  # (component, sign of +report motion)

@@ -25,6 +25,7 @@ Wind needs air: a non-zero ``wind`` or ``gust`` with ``air_density = 0`` is refu
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -161,6 +162,7 @@ def make_variant(
     rotor_limits: bool = True,
     joints: dict[str, str] | None = None,
     actuators: tuple[str, str] = DEFAULT_ACTUATORS,
+    reuse: bool = True,
 ) -> mujoco.MjModel:
     """Compile the twin (``path``, default the shipped one) with ``mismatch`` applied.
 
@@ -172,11 +174,158 @@ def make_variant(
 
     The drone body is the body of the theta joint and the load body that of the alpha
     joint; the rotors are the actuators' sites. Returns a new ``mujoco.MjModel``.
-    """
-    from quadmj.params import Params
 
+    ``reuse``: a variant that differs from one compiled before (in this process) only in
+    numbers that MuJoCo's compiler copies as they are (load_mass, drone_mass,
+    drone_inertia, rotor_max, actuator_lag when both lag, air_density and wind when both
+    have air) is a copy of that compiled model with those numbers set and the derived
+    constants recomputed (``mujoco.mj_setConst``): the same model as compiling it, ~100x
+    faster (tested field by field). The geometry (link_length, rotor_arm), the file, the
+    params and the limits select the compiled base. False: always compile.
+    """
     mismatch = mismatch or Mismatch()
     joints = dict(DEFAULT_JOINTS if joints is None else joints)
+    key = _base_key(mismatch, path, params, rotor_limits, joints, actuators) if reuse else None
+    base = _BASES.get(key) if key is not None else None
+    if base is None:
+        spec, parts = _variant_spec(mismatch, path, params, rotor_limits, joints, actuators)
+        try:
+            model = spec.compile()
+        except ValueError as exc:
+            raise InputError(
+                f"the variant ({mismatch.describe()}) does not compile: {exc}"
+            ) from None
+        if key is not None:
+            parts["ids"] = {
+                "drone": int(model.jnt_bodyid[model.joint(joints["theta"]).id]),
+                "load": int(model.jnt_bodyid[model.joint(joints["alpha"]).id]),
+                "actuators": [model.actuator(a).id for a in actuators],
+            }
+            if len(_BASES) >= _MAX_BASES:
+                _BASES.pop(next(iter(_BASES)))
+            _BASES[key] = (copy.copy(model), parts, mujoco.MjData(model))
+        return model
+    compiled, parts, data = base  # data: scratch for mj_setConst (same sizes)
+    _check_lag(mismatch, compiled.opt.timestep, compiled.opt.integrator)
+    model = copy.copy(compiled)
+    nums = _numbers(parts, mismatch, params, rotor_limits)
+    ids = parts["ids"]
+    model.body_mass[ids["drone"]] = nums["drone_mass"]
+    model.body_mass[ids["load"]] = nums["load_mass"]
+    model.body_inertia[ids["drone"]] = nums["drone_inertia"]
+    for a, rng in zip(ids["actuators"], nums["ctrlrange"]):
+        if rng is not None:
+            model.actuator_ctrlrange[a] = rng
+        if mismatch.actuator_lag > 0:
+            model.actuator_dynprm[a, 0] = mismatch.actuator_lag
+    if mismatch.air_density > 0:
+        model.opt.density = mismatch.air_density
+        model.opt.wind = mismatch.wind_at(0.0)
+    mujoco.mj_setConst(model, data)
+    # the compiler's statistics that mj_setConst leaves (they scale the viewer's
+    # perturbations, not the physics): the mean body mass and the mean diagonal of M(qpos0)
+    model.stat.meanmass = _mean(model.body_mass[1:])
+    mujoco.mj_forward(model, data)
+    full = np.zeros((model.nv, model.nv))
+    mujoco.mj_fullM(model, data, full)
+    model.stat.meaninertia = _mean(np.diag(full))
+    return model
+
+
+def _mean(values) -> float:
+    """Sum in order, then divide (as MuJoCo's compiler does)."""
+    total = 0.0
+    for v in values:
+        total += float(v)
+    return total / len(values)
+
+
+#: Compiled bases of ``make_variant(reuse=True)``: structure key -> (model, parts, a
+#: scratch MjData), the oldest dropped beyond _MAX_BASES.
+_BASES: dict = {}
+_MAX_BASES = 8
+
+
+def _base_key(mismatch, path, params, rotor_limits, joints, actuators):
+    """What selects a compiled base: the file (and its version), params, rotor limits,
+    names, the geometry scales, and whether there is air and rotor lag."""
+    if path is None:
+        where = None
+    else:
+        try:
+            st = os.stat(path)
+        except OSError:
+            return None  # load_spec reports it
+        where = (os.path.realpath(path), st.st_mtime_ns, st.st_size)
+    return (
+        where,
+        params,
+        bool(rotor_limits),
+        tuple(sorted(joints.items())),
+        tuple(actuators),
+        mismatch.link_length,
+        mismatch.rotor_arm,
+        mismatch.air_density > 0,
+        mismatch.actuator_lag > 0,
+    )
+
+
+def _check_lag(mismatch: Mismatch, timestep: float, integrator) -> None:
+    h = float(timestep)
+    if (
+        mismatch.actuator_lag > 0
+        and integrator == mujoco.mjtIntegrator.mjINT_RK4
+        and mismatch.actuator_lag < h / _RK4_REAL_AXIS
+    ):
+        raise InputError(
+            f"actuator_lag={mismatch.actuator_lag:g} s is below what RK4 at the model's "
+            f"timestep {h:g} s integrates stably ({h / _RK4_REAL_AXIS:.2g} s = timestep / "
+            f"{_RK4_REAL_AXIS}): use 0 (no lag) or at least that"
+        )
+
+
+def _numbers(parts: dict, mismatch: Mismatch, params, rotor_limits: bool) -> dict:
+    """The numbers a variant sets (both paths of ``make_variant`` use these): the scales
+    (the mismatch's, times params / the file's), the masses, the drone's inertia [3] and
+    each rotor's ctrlrange (None: no limit)."""
+    from quadmj.params import Params
+
+    have = parts["file"]
+    scale = {name: getattr(mismatch, name) for name in _SCALES}
+    if params is not None:
+        for name, key in (
+            ("drone_mass", "M"),
+            ("load_mass", "m"),
+            ("drone_inertia", "J"),
+            ("link_length", "L"),
+            ("rotor_arm", "l"),
+        ):
+            scale[name] *= getattr(params, key) / have[key]
+    ranges = []
+    for gain, limited, rng in parts["actuator_file"]:
+        if not rotor_limits:
+            ranges.append(None)
+            continue
+        if params is not None:
+            f_max = params.rotor_max
+        elif limited == mujoco.mjtLimited.mjLIMITED_TRUE or (
+            limited == mujoco.mjtLimited.mjLIMITED_AUTO and rng[1] > rng[0]
+        ):
+            f_max = float(rng[1]) * gain
+        else:
+            f_max = Params().rotor_max
+        ranges.append(np.array([0.0, f_max * scale["rotor_max"] / gain]))
+    return {
+        "scale": scale,
+        "load_mass": have["load_mass"] * scale["load_mass"],
+        "drone_mass": have["drone_mass"] * scale["drone_mass"],
+        "drone_inertia": have["inertia"] * scale["drone_inertia"],
+        "ctrlrange": ranges,
+    }
+
+
+def _variant_spec(mismatch, path, params, rotor_limits, joints, actuators):
+    """The edited MjSpec of a variant, and its parts (the file's own numbers, the ids)."""
     spec = load_spec(path)
     try:
         drone = spec.joint(joints["theta"]).parent
@@ -192,20 +341,24 @@ def make_variant(
             f"the model lacks the joints {sorted(joints.values())} or the actuators "
             f"{list(actuators)} (with sites) that a variant edits"
         )
-    scale = {name: getattr(mismatch, name) for name in _SCALES}
-    if params is not None:
-        have = _file_quantities(drone, load, sites)
-        for name, key in (
-            ("drone_mass", "M"),
-            ("load_mass", "m"),
-            ("drone_inertia", "J"),
-            ("link_length", "L"),
-            ("rotor_arm", "l"),
-        ):
-            scale[name] *= getattr(params, key) / have[key]
-    load.mass *= scale["load_mass"]
-    drone.mass *= scale["drone_mass"]
-    drone.inertia = np.asarray(drone.inertia) * scale["drone_inertia"]
+    _check_lag(mismatch, spec.option.timestep, spec.option.integrator)
+    parts = {
+        "file": {
+            **_file_quantities(drone, load, sites),
+            "load_mass": float(load.mass),
+            "drone_mass": float(drone.mass),
+            "inertia": np.array(drone.inertia, dtype=float),
+        },
+        "actuator_file": [
+            (float(np.asarray(a.gear)[2]), a.ctrllimited, np.array(a.ctrlrange, dtype=float))
+            for a in acts
+        ],
+    }
+    nums = _numbers(parts, mismatch, params, rotor_limits)
+    scale = nums["scale"]
+    load.mass = nums["load_mass"]
+    drone.mass = nums["drone_mass"]
+    drone.inertia = nums["drone_inertia"]
     if scale["link_length"] != 1.0:
         k = scale["link_length"]
         load.ipos = np.asarray(load.ipos) * k
@@ -227,22 +380,12 @@ def make_variant(
             fromto = np.asarray(geom.fromto, dtype=float)
             if np.any(fromto != 0):
                 geom.fromto = fromto * [k, 1, 1, k, 1, 1]
-    for act in acts:
-        gain = float(np.asarray(act.gear)[2])
-        if not rotor_limits:
+    for act, rng in zip(acts, nums["ctrlrange"]):
+        if rng is None:
             act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
             continue
-        if params is not None:
-            f_max = params.rotor_max
-        elif act.ctrllimited == mujoco.mjtLimited.mjLIMITED_TRUE or (
-            act.ctrllimited == mujoco.mjtLimited.mjLIMITED_AUTO
-            and np.asarray(act.ctrlrange)[1] > np.asarray(act.ctrlrange)[0]
-        ):
-            f_max = float(np.asarray(act.ctrlrange)[1]) * gain
-        else:
-            f_max = Params().rotor_max
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.ctrlrange = np.array([0.0, f_max * scale["rotor_max"] / gain])
+        act.ctrlrange = rng
     if mismatch.air_density > 0:
         spec.option.density = mismatch.air_density
         spec.option.wind = mismatch.wind_at(0.0)
@@ -250,19 +393,7 @@ def make_variant(
             for geom in body.geoms:
                 geom.fluid_ellipsoid = 1.0
     if mismatch.actuator_lag > 0:
-        h = float(spec.option.timestep)
-        if spec.option.integrator == mujoco.mjtIntegrator.mjINT_RK4 and (
-            mismatch.actuator_lag < h / _RK4_REAL_AXIS
-        ):
-            raise InputError(
-                f"actuator_lag={mismatch.actuator_lag:g} s is below what RK4 at the model's "
-                f"timestep {h:g} s integrates stably ({h / _RK4_REAL_AXIS:.2g} s = timestep / "
-                f"{_RK4_REAL_AXIS}): use 0 (no lag) or at least that"
-            )
         for act in acts:
             act.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
             act.dynprm = np.r_[mismatch.actuator_lag, np.zeros(len(act.dynprm) - 1)]
-    try:
-        return spec.compile()
-    except ValueError as exc:
-        raise InputError(f"the variant ({mismatch.describe()}) does not compile: {exc}") from None
+    return spec, parts

@@ -155,3 +155,90 @@ def test_a_run_far_from_the_trajectory_is_declared_diverged():
     # stopped when the fall speed g t passed 1 m/s
     assert cl.t[-1] == pytest.approx(1.0 / 9.81, abs=0.011)
     assert abs(cl.x[-1, 5]) > 1.0 and np.all(np.abs(cl.x[:-1, 5]) <= 1.0)
+
+
+# -- the fused LQR loop (run_closed_loop(fast=True)) against the general loop ----------------
+
+
+@pytest.fixture(scope="module")
+def lqr_design():
+    """A TV-LQR about a moving trajectory of the design model (3 s, a pitch manoeuvre)."""
+    from quadmj.tracking import TrackingConfig, TrackingWeights, design_tracking
+
+    x0, u0 = hover()
+    t = np.arange(300) * 0.01
+    U = np.column_stack([np.full(300, u0[0]), 2e-4 * np.sin(2 * np.pi * t / 1.5)])
+    X = model.rollout(x0, U, dt=0.01)
+    cfg = TrackingConfig()
+    weights = TrackingWeights(Q=cfg.Q, R=cfg.R, QT=cfg.Q, Qi=cfg.Qi)
+    return X, U, design_tracking(X, U, weights=weights, dt=0.01)
+
+
+def _both_loops(design, X, U, *, mismatch=None, rotor_max=0.66708, anti_windup=True, **kw):
+    from quadmj.sim import _fusable
+    from quadmj.tracking import LQRController
+
+    out = []
+    for fast in (False, True):
+        ctrl = LQRController(design, rotor_max=rotor_max, anti_windup=anti_windup)
+        plant = MujocoPlant(dt=0.01, mismatch=mismatch)
+        assert _fusable(plant, ctrl)  # so fast=True does take the fused loop
+        ticks = []
+        cl = run_closed_loop(
+            plant,
+            ctrl,
+            x_opt=X,
+            u_opt=U,
+            fast=fast,
+            progress=lambda k, n, ticks=ticks: ticks.append((k, n)),
+            **kw,
+        )
+        out.append((cl, ctrl, ticks))
+    return out
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        dict(x0_off={"alpha": 0.3, "theta": 0.25}),  # saturates the rotors at the start
+        dict(x0_off={"theta": 0.1}, noise_std=0.002, seed=5),
+        dict(x0_off={"xp": 0.1}, mismatch=Mismatch(load_mass=1.4, actuator_lag=0.02)),
+        dict(x0_off={"alpha": 0.3}, anti_windup=False, rotor_max=None),
+        dict(x0_off={"theta": 1.45}),  # diverges: the pitch bound
+        dict(x0_off={"vx": 2.0}, divergence={"any": 1.9}),  # diverges: the bound on any state
+    ],
+)
+def test_fused_lqr_loop_is_the_general_loop_bit_for_bit(lqr_design, case):
+    X, U, design = lqr_design
+    case = dict(case)
+    off = case.pop("x0_off")
+    x0 = Scenario(perturb=off).initial_state(X[0])
+    (a, ca, ta), (b, cb, tb) = _both_loops(design, X, U, x0=x0, **case)
+    for name in ("t", "x", "x_meas", "u", "u_cmd", "x_opt", "u_opt"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.status, a.message, a.rotor_max, a.weight) == (
+        b.status,
+        b.message,
+        b.rotor_max,
+        b.weight,
+    )
+    assert ta == tb
+    np.testing.assert_array_equal(ca.z, cb.z)
+    if off.get("theta", 0) > 1 or "divergence" in case:
+        assert a.status == "diverged"
+    else:
+        assert a.status == "ok" and len(a.u) == len(U)
+
+
+def test_fused_loop_stops_on_a_non_finite_gain_as_the_general_loop(lqr_design):
+    import dataclasses
+
+    X, U, design = lqr_design
+    K = design.K.copy()
+    K[40, 0, 3] = np.nan
+    bad = dataclasses.replace(design, K=K)
+    (a, _, _), (b, _, _) = _both_loops(bad, X, U, x0=X[0] + 0.01)
+    assert a.status == b.status == "diverged" and a.message == b.message
+    assert "step 40" in b.message and len(b.u) == 40
+    np.testing.assert_array_equal(a.x_meas, b.x_meas)
+    np.testing.assert_array_equal(a.u_cmd, b.u_cmd)

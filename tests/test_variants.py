@@ -132,3 +132,87 @@ def test_a_lag_too_short_for_the_integrator_is_refused():
     with pytest.raises(InputError, match="actuator_lag=0.0013 s is below"):
         MujocoPlant(dt=0.01, mismatch=Mismatch(actuator_lag=0.0013))
     MujocoPlant(dt=0.01, mismatch=Mismatch(actuator_lag=0.002))  # stable: accepted
+
+
+# -- make_variant(reuse=True): a compiled base with its numbers set, against compiling ------
+
+
+def _model_arrays(m: mujoco.MjModel) -> dict:
+    """Every array of an MjModel, and its opt and stat numbers."""
+    out = {}
+    for name in dir(m):
+        value = getattr(m, name, None) if not name.startswith("_") else None
+        if isinstance(value, np.ndarray):
+            out[name] = value
+    for group in ("opt", "stat"):
+        for name in dir(getattr(m, group)):
+            value = getattr(getattr(m, group), name)
+            if not name.startswith("_") and isinstance(value, (int, float, np.ndarray)):
+                out[f"{group}.{name}"] = np.asarray(value)
+    return out
+
+
+_EVERY_FIELD = {
+    "load_mass": 1.3,
+    "link_length": 1.2,
+    "drone_mass": 0.8,
+    "drone_inertia": 1.7,
+    "rotor_arm": 0.9,
+    "air_density": 1.1,
+    "wind": -1.5,
+    "gust": 1.0,
+    "gust_period": 2.0,
+    "actuator_lag": 0.02,
+    "rotor_max": 0.7,
+    "seed": 4,
+}
+
+
+@pytest.mark.parametrize("field", sorted(_EVERY_FIELD))
+@pytest.mark.parametrize("with_params", [False, True])
+def test_a_reused_variant_is_the_compiled_variant(field, with_params):
+    """Each Mismatch field (with the numbers of all the others set too), built from a
+    base compiled for other numbers: every array of the model equal to compiling it,
+    and the same free flight under the same inputs."""
+    from quadmj.params import Params
+    from quadmj.variants import _BASES
+
+    assert set(_EVERY_FIELD) == {f for f in Mismatch.__dataclass_fields__}
+    air = {"air_density": AIR_DENSITY} if field in ("wind", "gust", "gust_period", "seed") else {}
+    mm = Mismatch(**{field: _EVERY_FIELD[field], **air})
+    numbers = dict(load_mass=1.4, drone_mass=1.2, drone_inertia=0.6, rotor_max=1.1,
+                   actuator_lag=0.01, air_density=1.0, wind=0.5)  # fmt: skip
+    combined = Mismatch(**{**numbers, field: getattr(mm, field)})
+    params = Params(M=0.03, m=0.05, F_max=0.8) if with_params else None
+    _BASES.clear()
+    for target in (mm, combined):
+        other = {  # the same structure, other numbers: the base that is reused
+            k: (v * 1.07 if k not in ("seed", "link_length", "rotor_arm") else v)
+            for k, v in target.__dict__.items()
+        }
+        make_variant(Mismatch(**other), params=params)
+        n_bases = len(_BASES)
+        reused = make_variant(target, params=params)
+        assert len(_BASES) == n_bases  # it was reused, not compiled
+        compiled = make_variant(target, params=params, reuse=False)
+        a, b = _model_arrays(reused), _model_arrays(compiled)
+        assert a.keys() == b.keys()
+        for name in a:
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+        x, u = hover()
+        traj = []
+        for m in (reused, compiled):
+            tm, d = TwinMap(m), mujoco.MjData(m)
+            tm.set_state(d, x + 0.05)
+            tm.set_input(d, u * [1.1, 1] + [0, 1e-3])
+            mujoco.mj_step(m, d, nstep=200)
+            traj.append(np.r_[d.qpos, d.qvel, d.act])
+        np.testing.assert_array_equal(traj[0], traj[1])
+
+
+def test_a_reused_variant_is_a_model_of_its_own():
+    m1 = make_variant(Mismatch(load_mass=1.2, air_density=1.0))
+    m2 = make_variant(Mismatch(load_mass=1.3, air_density=1.0))
+    m1.opt.wind[0] = 3.0  # the plant writes gusts into its model
+    assert m2.opt.wind[0] == 0.0 and m1.body_mass[2] != m2.body_mass[2]
+    assert make_variant(Mismatch(load_mass=1.2, air_density=1.0)).opt.wind[0] == 0.0
