@@ -63,6 +63,18 @@ def slow_evaluate(prepared, item):
     return ev.run_one(prepared, item)
 
 
+def dying_evaluate(marks, prepared, item):
+    """Fault injection: scenario 1 kills its worker process every time, scenario 2 the
+    first time only (a file in ``marks`` remembers it); every other run is the real one."""
+    if item.scenario_id == 1:
+        os._exit(13)
+    mark = pathlib.Path(marks) / item.run_id
+    if item.scenario_id == 2 and not mark.exists():
+        mark.touch()
+        os._exit(13)
+    return ev.run_one(prepared, item)
+
+
 def check_complete(out, spec) -> list[dict]:
     rows = db_rows(out)
     ids = [r["run_id"] for r in rows]
@@ -244,6 +256,43 @@ def test_a_run_that_raises_is_recorded_and_the_rest_goes_on(tmp_path):
     assert main([*show, "--run", "s9-nope"]) == 2
 
 
+def test_a_database_without_newer_columns_resumes(tmp_path):
+    """A campaign database written before ``cpu_s`` existed takes rows that carry it."""
+    from quadmj.campaign.store import Store
+
+    spec = small_spec()
+    Store.open(tmp_path, spec).close()
+    conn = sqlite3.connect(tmp_path / "campaign.sqlite")
+    conn.execute("ALTER TABLE runs DROP COLUMN cpu_s")
+    conn.commit()
+    conn.close()
+    row = {"run_id": "s000000-lqr", "scenario_id": 0, "controller": "lqr", "verdict": "tracked"}
+    with Store.open(tmp_path, spec) as store:
+        assert store.absent == {"cpu_s"}
+        assert store.insert({**row, "cpu_s": 0.05, "wall_s": 0.06})
+        (got,) = store.rows()
+    assert got["wall_s"] == 0.06 and "cpu_s" not in got
+
+
+def test_a_dead_pool_worker_loses_no_run_and_doubles_none(tmp_path):
+    import functools
+
+    spec = small_spec(controllers=("lqr",), axes=(parse_axis("load_mass=0.6:1.5"),), samples=5)
+    (tmp_path / "marks").mkdir()
+    evaluate = functools.partial(dying_evaluate, str(tmp_path / "marks"))
+    res = sweep(spec, tmp_path / "c", executor=ProcessPool(2), plots=False, evaluate=evaluate)
+    rows = check_complete(tmp_path / "c", spec)
+    assert res.ran == spec.n_runs
+    by_sid = {r["scenario_id"]: r for r in rows}
+    assert by_sid[1]["verdict"] == "error" and "worker died 3 times" in by_sid[1]["error"]
+    assert (tmp_path / "marks" / by_sid[2]["run_id"]).exists()  # its worker did die once
+    assert all(r["verdict"] != "error" for sid, r in by_sid.items() if sid != 1)
+    prepared = ev.prepare_all(spec)["lqr"]
+    item = ev.run_items(spec)[2]  # the run redone after its worker died: the same row
+    assert by_sid[2]["final_error"] == pytest.approx(ev.run_one(prepared, item)["final_error"],
+                                                     rel=1e-12)  # fmt: skip
+
+
 # -- Dask: a LocalCluster, and a real scheduler with two workers of which one is killed ------
 
 pytest.importorskip("distributed")
@@ -251,7 +300,8 @@ pytest.importorskip("distributed")
 
 def test_dask_local_cluster(tmp_path):
     spec = small_spec(axes=(parse_axis("load_mass=0.6:1.5"),), samples=3)
-    res = sweep(spec, tmp_path / "dask", executor=DaskLocal(2), plots=False)
+    # two runs per task: the tasks' rows are split back into runs
+    res = sweep(spec, tmp_path / "dask", executor=DaskLocal(2, runs_per_task=2), plots=False)
     assert res.ran == spec.n_runs
     rows = check_complete(tmp_path / "dask", spec)
     assert len({r["worker"] for r in rows}) >= 1
@@ -261,6 +311,33 @@ def test_dask_local_cluster(tmp_path):
         direct = ev.run_one(prepared[item.controller], item)
         assert by_id[item.run_id]["verdict"] == direct["verdict"]
         assert by_id[item.run_id]["final_error"] == pytest.approx(direct["final_error"], rel=1e-12)
+
+
+def test_dask_task_whose_worker_dies_is_redone_run_by_run(tmp_path):
+    """A task of three runs, one of which kills its worker: Dask gives up on the task
+    (KilledWorker, at once with allowed-failures 0); its runs are redone one per task,
+    and only the killer becomes an error row. (worker-saturation 1: a worker holds one
+    task at a time, so that no other task dies with it.)"""
+    import functools
+
+    import dask
+
+    spec = small_spec(controllers=("lqr",), axes=(parse_axis("load_mass=0.6:1.5"),), samples=6)
+    (tmp_path / "marks").mkdir()
+    for sid in (0, 2, 3, 4, 5):  # only scenario 1 kills its worker (every time)
+        (tmp_path / "marks" / f"s{sid:06d}-lqr").touch()
+    evaluate = functools.partial(dying_evaluate, str(tmp_path / "marks"))
+    cfg = {
+        "distributed.scheduler.allowed-failures": 0,
+        "distributed.scheduler.worker-saturation": 1.0,
+    }
+    with dask.config.set(cfg):
+        ex = DaskLocal(2, runs_per_task=3)
+        sweep(spec, tmp_path / "c", executor=ex, plots=False, evaluate=evaluate)
+    rows = check_complete(tmp_path / "c", spec)
+    bad = [r for r in rows if r["verdict"] == "error"]
+    assert [r["scenario_id"] for r in bad] == [1]
+    assert bad[0]["error"].startswith("KilledWorker: ")
 
 
 def _held_by(dask_scheduler, name):

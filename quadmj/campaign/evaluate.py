@@ -106,9 +106,9 @@ def run_one(prepared, item: RunItem) -> dict[str, Any]:
     """Run ``item`` with ``prepared`` and return its row (see ``quadmj.campaign.store``)."""
     from quadmj.runs import simulate
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = simulate(prepared, item.scenario)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     cl, m, v = res.closed_loop, res.metrics, res.verdict
     row: dict[str, Any] = {
         "verdict": v.verdict,
@@ -121,6 +121,7 @@ def run_one(prepared, item: RunItem) -> dict[str, Any]:
         "tail_error": v.window_error,
         "settling_time_s": m.get("settling_time_s"),
         "wall_s": wall,
+        "cpu_s": cpu,
         "sim_wall_s": cl.wall_time_s,
         "steps": len(cl.u),
         "real_time_factor": float(cl.t[-1] / max(cl.wall_time_s, 1e-12)),

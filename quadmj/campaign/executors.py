@@ -11,9 +11,12 @@ completion order, and the caller writes them to the database as they arrive.
                               processes (``pip install 'quadmj[cluster]'``).
   DaskScheduler(address)      an existing Dask cluster (``dask scheduler`` + ``dask worker``,
                               dask-jobqueue, dask-kubernetes): a ``tcp://host:port`` address
-                              or a scheduler JSON file. ``shared`` is scattered to every
-                              worker (``broadcast``); a worker that dies has its runs
-                              rescheduled by Dask on the others.
+                              or a scheduler JSON file. ``shared`` reaches every worker,
+                              and every worker that joins later, once, through a worker
+                              plugin (``quadmj.campaign.dask_shared``); a worker that
+                              dies has its runs rescheduled by Dask on the others. A
+                              Dask task runs a few runs (``default_runs_per_task``: the
+                              scheduler's cost per task).
 
 Dask is imported only by the Dask executors. Scripts that start an executor need an
 ``if __name__ == "__main__":`` guard: worker processes re-import the main module.
@@ -158,39 +161,58 @@ class ProcessPool:
 # -- Dask -----------------------------------------------------------------------------------
 
 
-def _dask_task(evaluate: Evaluate, shared, item) -> dict:
-    return execute(evaluate, shared, item)
+def _dask_task(evaluate: Evaluate, token: str, items) -> list[dict]:
+    from quadmj.campaign.dask_shared import SHARED
+
+    return [execute(evaluate, SHARED[token], item) for item in items]
 
 
 def _lost(exc) -> bool:
     return type(exc).__name__ in ("FutureCancelledError", "CancelledError", "FuturesCancelledError")
 
 
+def default_runs_per_task(n_items: int, workers: int) -> int:
+    """Runs per Dask task: 1 to 8, so that every worker still gets >= 8 tasks (the load
+    stays balanced to the end). A task costs the scheduler, in the main process, ~1-5 ms
+    (submit, result, release): one per LQR run (~60 ms) would take a tenth of a core."""
+    return max(1, min(8, n_items // (8 * max(1, workers))))
+
+
 class _Dask:
     name = "dask"
     max_attempts = 3
+    runs_per_task: int | None = None  # None: ``default_runs_per_task``
 
     def _client(self):  # pragma: no cover - abstract
         raise NotImplementedError
 
     def run(self, evaluate: Evaluate, shared, items: Sequence) -> Iterator[tuple[Any, dict]]:
+        """Yield (item, row) as tasks finish; a task runs ``runs_per_task`` runs. A task
+        lost with its worker is redone; one that Dask gave up on (its workers kept
+        dying, ``KilledWorker``) is redone one run per task, so that only the run that
+        kills its worker is reported as an error."""
         from distributed import as_completed
 
         client = self._client()
         try:
             self.workers = max(1, sum(client.nthreads().values()))
-            shared_f = client.scatter([shared], broadcast=True, hash=False)[0]
-            todo = list(reversed(items))
+            from quadmj.campaign.dask_shared import SharedDesigns
+
+            token = f"quadmj-shared-{os.getpid()}-{time.time_ns()}"
+            client.register_plugin(SharedDesigns(token, shared), name=token)
+            size = self.runs_per_task or default_runs_per_task(len(items), self.workers)
+            todo = [tuple(items[i : i + size]) for i in range(0, len(items), size)]
+            todo.reverse()
             window = max(64, 8 * self.workers)
             futures: dict = {}
 
-            def submit(item):
+            def submit(chunk):
                 fut = client.submit(
-                    _dask_task, evaluate, shared_f, item,
-                    key=f"quadmj-run-{item.run_id}-{os.getpid()}-{time.time_ns()}",
+                    _dask_task, evaluate, token, chunk,
+                    key=f"quadmj-run-{chunk[0].run_id}-{os.getpid()}-{time.time_ns()}",
                     pure=False,
                 )  # fmt: skip
-                futures[fut.key] = item
+                futures[fut.key] = chunk
                 return fut
 
             attempts: dict[str, int] = {}
@@ -200,30 +222,44 @@ class _Dask:
                 raise_errors=False,
             )
             for fut, result in ac:
-                item = futures.pop(fut.key)
-                if fut.status == "finished" and isinstance(result, dict):
-                    row = result
+                chunk = futures.pop(fut.key)
+                if fut.status == "error" and isinstance(result, tuple) and len(result) == 3:
+                    result = result[1]  # (type, exception, traceback)
+                rows = None
+                if fut.status == "finished" and isinstance(result, list):
+                    rows = result
+                elif fut.status == "error" and not _lost(result) and len(chunk) > 1:
+                    todo.extend((item,) for item in chunk)  # find the run that kills
                 elif fut.status == "error" and not _lost(result):
                     # KilledWorker (its worker died allowed-failures times), or a task
                     # that cannot be deserialized there: a result of its own
-                    row = error_row(f"{type(result).__name__}: {result}")
+                    rows = [error_row(f"{type(result).__name__}: {result}")]
                 else:  # its result was lost with a worker before we fetched it: redo
-                    attempts[item.run_id] = attempts.get(item.run_id, 0) + 1
-                    if attempts[item.run_id] < self.max_attempts:
-                        todo.append(item)
-                        row = None
+                    key = chunk[0].run_id
+                    attempts[key] = attempts.get(key, 0) + 1
+                    if attempts[key] < self.max_attempts:
+                        todo.append(chunk)
                     else:
-                        row = error_row(f"lost {attempts[item.run_id]} times ({fut.status})")
+                        rows = [error_row(f"lost {attempts[key]} times ({fut.status})")] * len(
+                            chunk
+                        )
                 fut.release()
-                if row is not None:
-                    yield item, row
-                if todo:
+                for item, row in zip(chunk, rows or ()):
+                    yield item, dict(row)
+                while todo and len(futures) < window:
                     ac.add(submit(todo.pop()))
+            client.unregister_worker_plugin(token)
         finally:
             self._close(client)
 
     def _close(self, client) -> None:
         client.close()
+
+
+def _check_runs_per_task(n) -> int | None:
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+        raise InputError(f"runs_per_task must be an integer >= 1 or None, got {n!r}")
+    return n
 
 
 def _import_dask():
@@ -236,11 +272,12 @@ def _import_dask():
 class DaskLocal(_Dask):
     """A ``distributed.LocalCluster`` of ``workers`` single-threaded processes."""
 
-    def __init__(self, workers: int) -> None:
+    def __init__(self, workers: int, *, runs_per_task: int | None = None) -> None:
         if isinstance(workers, bool) or int(workers) < 1:
             raise InputError(f"--workers must be >= 1, got {workers!r}")
         _import_dask()
         self.workers = int(workers)
+        self.runs_per_task = _check_runs_per_task(runs_per_task)
 
     def describe(self) -> str:
         return f"Dask LocalCluster, {self.workers} workers"
@@ -265,11 +302,14 @@ class DaskLocal(_Dask):
 class DaskScheduler(_Dask):
     """An existing Dask cluster: ``tcp://host:port`` or a scheduler JSON file."""
 
-    def __init__(self, address: str, *, timeout: float = 30.0) -> None:
+    def __init__(
+        self, address: str, *, timeout: float = 30.0, runs_per_task: int | None = None
+    ) -> None:
         _import_dask()
         self.address = str(address)
         self.timeout = timeout
         self.workers = 1
+        self.runs_per_task = _check_runs_per_task(runs_per_task)
 
     def describe(self) -> str:
         return f"Dask scheduler {self.address}"

@@ -17,6 +17,9 @@ runs the campaign writes; workers return rows):
                              largest over the verdict window (the verdict's window_error;
                              for a diverged run, over the window before it was stopped)
   settling_time_s, steps, wall_s (the whole run), sim_wall_s (the loop), real_time_factor
+  cpu_s                      the run's CPU time in its worker [s] (wall_s on a loaded machine
+                             also counts the other processes; a database written before
+                             this column existed goes on without it)
   solve_ms_p50, solve_ms_p99, solve_ms_max, qp_failures, deadline_misses   (MPC)
   saturation_share           share of steps with a saturated rotor
   max_limit_excess, swing_max   how far beyond the rotor limits the controller asked [N],
@@ -64,6 +67,7 @@ RESULT_COLUMNS: tuple[tuple[str, str], ...] = (
     ("settling_time_s", "REAL"),
     ("steps", "INTEGER"),
     ("wall_s", "REAL"),
+    ("cpu_s", "REAL"),
     ("sim_wall_s", "REAL"),
     ("real_time_factor", "REAL"),
     ("solve_ms_p50", "REAL"),
@@ -102,6 +106,9 @@ class Store:
         self.conn = sqlite3.connect(self.path, timeout=30.0)
         self.conn.execute("PRAGMA journal_mode=WAL")
         self.conn.execute("PRAGMA synchronous=NORMAL")
+        present = {r[1] for r in self.conn.execute("PRAGMA table_info(runs)")}
+        #: result columns this database lacks (written by an older quadmj): not stored
+        self.absent = {c for c, _ in RESULT_COLUMNS if present and c not in present}
 
     @classmethod
     def open(cls, out_dir: str | os.PathLike, spec) -> Store:
@@ -143,7 +150,7 @@ class Store:
         unknown = set(row) - set(self.columns)
         if unknown:
             raise KeyError(f"unknown column(s) {sorted(unknown)}")
-        names = [c for c in self.columns if c in row]
+        names = [c for c in self.columns if c in row and c not in self.absent]
         sql = (
             "INSERT INTO runs (" + ", ".join(f'"{n}"' for n in names) + ") VALUES ("
             + ", ".join("?" for _ in names) + ") ON CONFLICT(run_id) DO NOTHING"
