@@ -166,6 +166,15 @@ class TrackingDesign:
         """Number of control steps along the padded trajectory."""
         return len(self.u_ref)
 
+    def for_lqr(self) -> TrackingDesign:
+        """This design without what only the MPC reads (A, B, P become empty, [0, n_e, .]):
+        the LQR's x_ref, u_ref and K are the same arrays. A quarter of the size, for
+        shipping LQR runs to workers."""
+        ne = self.ne
+        return dataclasses.replace(
+            self, A=np.empty((0, ne, ne)), B=np.empty((0, ne, NU)), P=np.empty((0, ne, ne))
+        )
+
     def error(self, t: int, x: np.ndarray, z: np.ndarray | None) -> np.ndarray:
         """e_t = [x - x*_t; z] [n_e] (z: the integral of the position error, or None)."""
         e = x - self.x_ref[min(t, len(self.x_ref) - 1)]

@@ -256,6 +256,22 @@ def test_a_run_that_raises_is_recorded_and_the_rest_goes_on(tmp_path):
     assert main([*show, "--run", "s9-nope"]) == 2
 
 
+def test_the_shipped_lqr_design_runs_as_the_full_one():
+    import pickle
+
+    from quadmj.runs import prepare
+
+    spec = small_spec(controllers=("lqr",), axes=(parse_axis("load_mass=0.6:1.5"),), samples=2)
+    slim = ev.prepare_all(spec)["lqr"]
+    full = prepare(spec.task_object(), ev.track_settings(spec, "lqr"))
+    assert len(pickle.dumps(slim)) < 0.4 * len(pickle.dumps(full))
+    for item in ev.run_items(spec):
+        a, b = ev.run_one(slim, item), ev.run_one(full, item)
+        for key in ("wall_s", "cpu_s", "sim_wall_s", "real_time_factor"):
+            a.pop(key), b.pop(key)
+        assert a == b
+
+
 def test_a_database_without_newer_columns_resumes(tmp_path):
     """A campaign database written before ``cpu_s`` existed takes rows that carry it."""
     from quadmj.campaign.store import Store

@@ -91,11 +91,18 @@ def run_items(spec) -> list[RunItem]:
 
 def prepare_all(spec) -> dict[str, Any]:
     """controller -> ``quadmj.runs.Prepared``: the optimal trajectory and the design,
-    computed once per (task, controller, settings)."""
+    computed once per (task, controller, settings). The LQR's design is shipped without
+    the linearization and cost-to-go only the MPC reads (``TrackingDesign.for_lqr``)."""
     from quadmj.runs import prepare
 
     task = spec.task_object()
-    return {c: prepare(task, track_settings(spec, c)) for c in spec.controllers}
+    out = {}
+    for c in spec.controllers:
+        prepared = prepare(task, track_settings(spec, c))
+        if c == "lqr":
+            prepared = dataclasses.replace(prepared, design=prepared.design.for_lqr())
+        out[c] = prepared
+    return out
 
 
 def worker_name() -> str:
