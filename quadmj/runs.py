@@ -475,10 +475,12 @@ def _short_metrics(m: dict) -> dict:
     return {k: m[k] for k in ("final_error", "max_error", "rms_error", "settling_time_s")}
 
 
-def make_plant(settings: TrackSettings, *, dt: float, params, scenario=None):
+def make_plant(settings: TrackSettings, *, dt: float, params, scenario=None, reuse=None):
     """The plant of ``settings`` facing ``scenario`` (default ``settings.scenario``): the
     MuJoCo twin set to ``params`` (or the MJCF file as it is) with the scenario's
-    mismatch and disturbances, or the analytic model with the mismatch's parameters."""
+    mismatch and disturbances, or the analytic model with the mismatch's parameters.
+    ``reuse``: a finished MuJoCo plant whose model and data may be renumbered in place
+    (``MujocoPlant(reuse=)``)."""
     from quadmj.errors import InputError
     from quadmj.sim import ModelPlant, MujocoPlant
 
@@ -492,6 +494,7 @@ def make_plant(settings: TrackSettings, *, dt: float, params, scenario=None):
             params=params,
             rotor_limits=settings.rotor_limits,
             disturbances=scenario.disturbances,
+            reuse=reuse,
         )
     if mm.air_density or mm.actuator_lag or scenario.disturbances:
         raise InputError(
@@ -648,7 +651,11 @@ def simulate(prepared: Prepared, scenario=None, *, steps: int | None = None, pro
 
     st, task, opt = prepared.settings, prepared.task, prepared.optimization
     scenario = scenario or st.scenario
-    plant = make_plant(st, dt=task.dt, params=task.params, scenario=scenario)
+    try:  # the plant of a finished run in this process, renumbered (each run has its own)
+        spare = _SPARE_PLANTS.pop()
+    except IndexError:
+        spare = None
+    plant = make_plant(st, dt=task.dt, params=task.params, scenario=scenario, reuse=spare)
     controller = make_controller(st, prepared.design)
     cl = run_closed_loop(
         plant,
@@ -670,7 +677,14 @@ def simulate(prepared: Prepared, scenario=None, *, steps: int | None = None, pro
         if hasattr(plant, "physical_params")
         else {**plant.params.to_dict(), "rotor_max": plant.rotor_max}
     )
+    if getattr(plant, "variant_key", None) is not None and len(_SPARE_PLANTS) < 2:
+        _SPARE_PLANTS.append(plant)  # nothing returned refers to it
     return ScenarioResult(closed_loop=cl, metrics=metrics, verdict=verdict, plant=params)
+
+
+#: MuJoCo plants of finished ``simulate`` runs, for the next runs of this process to reuse
+#: (popped while in use, so concurrent runs never share one).
+_SPARE_PLANTS: list = []
 
 
 def track(

@@ -39,8 +39,8 @@ from quadmj.model import NX, STATE_NAMES, check_dt, rollout_into
 from quadmj.params import Params
 from quadmj.rotors import clip_rotors
 from quadmj.tracking import LQRController, _lqr_step
-from quadmj.twin import TwinMap, _state
-from quadmj.variants import Mismatch, make_variant
+from quadmj.twin import TwinMap
+from quadmj.variants import Mismatch, make_variant, renumber_variant, variant_key
 
 __all__ = [
     "DIVERGENCE",
@@ -183,7 +183,10 @@ class MujocoPlant:
     design applies to the plant too), then changed by ``mismatch``; a user MJCF keeps its
     own physical values. ``rotor_limits``: MuJoCo clamps each rotor to [0, F_max]
     (``Params.rotor_max`` times ``mismatch.rotor_max``); False gives the report's unlimited
-    rotors. ``disturbances``: external forces (``Disturbance``).
+    rotors. ``disturbances``: external forces (``Disturbance``). ``reuse``: a plant whose
+    runs are over; when its variant has the same structure (``variants.variant_key``), its
+    model and data are set to this plant's numbers in place (``renumber_variant``: the
+    same model as building it) and it must not be used again.
     """
 
     name = "mujoco"
@@ -197,22 +200,33 @@ class MujocoPlant:
         params: Params | None = None,
         rotor_limits: bool = True,
         disturbances: tuple[Disturbance, ...] = (),
+        reuse: MujocoPlant | None = None,
     ) -> None:
         self.dt = check_dt(dt)
         self.mismatch = mismatch or Mismatch()
+        self.variant_key = None
         if isinstance(model, mujoco.MjModel):
             if not self.mismatch.is_nominal or params is not None:
                 raise InputError("pass either a compiled model or a mismatch/params, not both")
             self.model = model
         else:
-            self.model = make_variant(
-                self.mismatch,
-                path=model,
-                params=params if model is None else None,
-                rotor_limits=rotor_limits,
-            )
-        self.data = mujoco.MjData(self.model)
-        self.map = TwinMap(self.model, data=self.data)
+            p = params if model is None else None
+            limits = dict(params=p, rotor_limits=rotor_limits)
+            self.variant_key = variant_key(self.mismatch, path=model, **limits)
+            if (
+                reuse is not None
+                and reuse.variant_key is not None
+                and reuse.variant_key == self.variant_key
+                and renumber_variant(reuse.model, self.variant_key, self.mismatch, **limits)
+            ):
+                self.model, self.data, self.map = reuse.model, reuse.data, reuse.map
+                reuse.model = reuse.data = reuse.map = reuse.variant_key = None  # spent
+                self.map.read_limits()
+            else:
+                self.model = make_variant(self.mismatch, path=model, **limits)
+        if getattr(self, "data", None) is None:
+            self.data = mujoco.MjData(self.model)
+            self.map = TwinMap(self.model, data=self.data)
         self.rotor_max = self.map.rotor_max
         ratio = self.dt / self.model.opt.timestep
         self.substeps = round(ratio)
@@ -563,10 +577,10 @@ def _fusable(plant, controller) -> bool:
 # LQR's memory (_P_MEM: z [2], u [2], (saturated, excess) of the step, saturated steps,
 # max excess). One vector, one argument: each argument costs the compiled call ~0.1 us.
 _P_QPOS, _P_DOF, _P_T, _P_R0, _P_CTRL, _P_GAIN, _P_RANGE = 0, 4, 8, 24, 28, 30, 32
-_P_BOUNDS, _P_LQR, _P_NOISY, _P_LAST, _P_MEM, _P_SIZE = 36, 39, 43, 44, 45, 53
-# Columns of the fused log [steps + 1, 20]: x, x_meas (holding the noise until the period
-# adds it to x), u (applied), u_cmd.
-_L_X, _L_XM, _L_U, _L_UC = 0, 8, 16, 18
+_P_BOUNDS, _P_LQR, _P_NOISY, _P_MEM, _P_SIZE = 36, 39, 43, 44, 52
+# Columns of the fused log [steps + 1, 28]: x, x_meas (holding the noise until the period
+# adds it to x), u (applied), u_cmd, x* (the reference of the divergence check).
+_L_X, _L_XM, _L_U, _L_UC, _L_REF, _L_SIZE = 0, 8, 16, 18, 20, 28
 
 
 def _run_fused(plant, controller, *, x_opt, u_opt, steps, bounds, std, rng, progress):
@@ -587,9 +601,9 @@ def _run_fused(plant, controller, *, x_opt, u_opt, steps, bounds, std, rng, prog
     table, cfg = controller.kernel_tables()
     work[_P_LQR : _P_LQR + 4] = cfg
     work[_P_NOISY] = std is not None
-    work[_P_LAST] = len(x_opt) - 1
     work[_P_MEM:] = 0.0
-    log = np.full((steps + 1, 20), np.nan)
+    log = np.full((steps + 1, _L_SIZE), np.nan)
+    log[:, _L_REF:] = hold_last(x_opt, steps + 1)
     if std is not None:
         log[:steps, _L_XM : _L_XM + NX] = std * rng.standard_normal((steps, NX))
     qpos, qvel, ctrl, nstep = data.qpos, data.qvel, data.ctrl, plant.substeps
@@ -597,7 +611,7 @@ def _run_fused(plant, controller, *, x_opt, u_opt, steps, bounds, std, rng, prog
     status, message, done = "ok", f"{steps} steps", steps
     t_wall = time.perf_counter()
     for k in range(steps):
-        code = period(k, qpos, qvel, ctrl, work, table, x_opt, log)
+        code = period(k, qpos, qvel, ctrl, work, table, log)
         if code:
             status, done = "diverged", k
             log[k + (code == 3) :, _L_XM : _L_XM + NX] = np.nan  # unused noise
@@ -651,27 +665,34 @@ def _run_fused(plant, controller, *, x_opt, u_opt, steps, bounds, std, rng, prog
 
 
 @numba.njit(cache=True)
-def _fused_period(k, qpos, qvel, ctrl, work, table, x_opt, log):  # pragma: no cover
-    """One control period of ``_run_fused`` (compiled): x from qpos/qvel (``twin._state``),
-    log row k, the divergence check (``_leaves_bounds``), x_meas = x + noise, the LQR
-    law (``tracking._lqr_step``) and its saturation statistics, the finite check, ctrl and
-    the applied input (``TwinMap.apply``). Returns 0 (go on: step the plant), or the
-    reason to stop: 1, 2 (``_leaves_bounds``), 3 (the controller's output not finite)."""
-    qa = work[_P_QPOS : _P_QPOS + 4].astype(np.int64)
-    da = work[_P_DOF : _P_DOF + 4].astype(np.int64)
-    T = work[_P_T : _P_T + 16].reshape(4, 4)
-    x = _state(qpos, qvel, qa, da, T, work[_P_R0 : _P_R0 + 4])
+def _fused_period(k, qpos, qvel, ctrl, work, table, log):  # pragma: no cover - compiled
+    """One control period of ``_run_fused`` (compiled): x from qpos/qvel (the arithmetic
+    of ``twin._state``) into log row k, the divergence check against the row's x*
+    (``_leaves_bounds``), x_meas = x + noise, the LQR law (``tracking._lqr_step``) and
+    its saturation statistics, the finite check, ctrl and the applied input (the
+    arithmetic of ``TwinMap.apply``). Returns 0 (go on: step the plant), or the reason to
+    stop: 1, 2 (``_leaves_bounds``), 3 (the controller's output not finite)."""
     row = log[k]
-    row[_L_X : _L_X + 8] = x
-    last = int(work[_P_LAST])
+    for i in range(4):
+        pos, vel = work[_P_R0 + i], 0.0
+        for j in range(4):
+            t = work[_P_T + 4 * i + j]
+            pos += t * qpos[int(work[_P_QPOS + j])]
+            vel += t * qvel[int(work[_P_DOF + j])]
+        row[_L_X + i] = pos
+        row[_L_X + 4 + i] = vel
+    x = row[_L_X : _L_X + 8]
     code = _leaves_bounds(
-        x, x_opt[k if k < last else last], work[_P_BOUNDS], work[_P_BOUNDS + 1],
-        work[_P_BOUNDS + 2],
-    )  # fmt: skip
+        x, row[_L_REF : _L_REF + 8], work[_P_BOUNDS], work[_P_BOUNDS + 1], work[_P_BOUNDS + 2]
+    )
     if code:
         return code
-    xm = x + row[_L_XM : _L_XM + 8] if work[_P_NOISY] > 0.0 else x
-    row[_L_XM : _L_XM + 8] = xm
+    xm = row[_L_XM : _L_XM + 8]
+    if work[_P_NOISY] > 0.0:  # the column holds the noise: x_meas = x + noise
+        for i in range(8):
+            xm[i] = x[i] + xm[i]
+    else:
+        xm[:] = x
     n = table.shape[0]
     mem = work[_P_MEM:]
     u, out = mem[2:4], mem[4:6]

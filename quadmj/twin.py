@@ -193,13 +193,19 @@ class TwinMap:
         self.x0 = np.concatenate([self.r0, np.zeros(4)])
         split = np.array([[0.5, -0.5], [0.5, 0.5]])  # (Fs, Fd) -> (Fl, Fr)
         self.Tu = split / self.gain[:, None]
+        self.read_limits()
+        self._ids = tuple(int(i) for i in self.ctrl_ids)
+        self._gain = tuple(float(g) for g in self.gain)
+
+    def read_limits(self) -> None:
+        """(Re)read the rotors' thrust range from the model's ctrlrange (after its numbers
+        changed in place, ``quadmj.variants.renumber_variant``)."""
+        model = self.model
         limited = model.actuator_ctrllimited[self.ctrl_ids].astype(bool)
         ranges = model.actuator_ctrlrange[self.ctrl_ids] * self.gain[:, None]
         #: per-rotor thrust range [2, 2] N ((lo, hi) of Fl, Fr; +-inf where unlimited)
         self.thrust_range = np.where(limited[:, None], np.sort(ranges, axis=1), [-np.inf, np.inf])
         self._range = tuple(float(v) for v in self.thrust_range.ravel())  # scalars, hot path
-        self._ids = tuple(int(i) for i in self.ctrl_ids)
-        self._gain = tuple(float(g) for g in self.gain)
 
     @staticmethod
     def _is_descendant(model: mujoco.MjModel, body: int, ancestor: int) -> bool:

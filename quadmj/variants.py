@@ -37,7 +37,7 @@ from quadmj.errors import InputError
 from quadmj.io import parse_pairs
 from quadmj.twin import DEFAULT_ACTUATORS, DEFAULT_JOINTS, load_spec
 
-__all__ = ["AIR_DENSITY", "Mismatch", "make_variant"]
+__all__ = ["AIR_DENSITY", "Mismatch", "make_variant", "renumber_variant", "variant_key"]
 
 AIR_DENSITY = 1.204  # kg/m^3, dry air at 20 C
 #: RK4's stability interval on the negative real axis: a first-order lag with time
@@ -205,9 +205,44 @@ def make_variant(
                 _BASES.pop(next(iter(_BASES)))
             _BASES[key] = (copy.copy(model), parts, mujoco.MjData(model))
         return model
+    model = copy.copy(base[0])
+    _renumber(model, base, mismatch, params, rotor_limits)
+    return model
+
+
+def variant_key(
+    mismatch: Mismatch | None = None,
+    *,
+    path: str | os.PathLike | None = None,
+    params=None,
+    rotor_limits: bool = True,
+    joints: dict[str, str] | None = None,
+    actuators: tuple[str, str] = DEFAULT_ACTUATORS,
+):
+    """The structure of a variant (hashable): two variants with the same key differ only
+    in the numbers ``make_variant(reuse=True)`` sets on a copy of one compiled base.
+    None for a file that cannot be read."""
+    joints = dict(DEFAULT_JOINTS if joints is None else joints)
+    return _base_key(mismatch or Mismatch(), path, params, rotor_limits, joints, actuators)
+
+
+def renumber_variant(model: mujoco.MjModel, key, mismatch: Mismatch, *, params=None,
+                     rotor_limits: bool = True) -> bool:  # fmt: skip
+    """Set ``model``, a variant of structure ``key`` (``variant_key``) built by
+    ``make_variant``, to ``mismatch`` in place: the model ``make_variant`` would return.
+    False (nothing changed) when that structure's compiled base is no longer cached."""
+    base = _BASES.get(key) if key is not None else None
+    if base is None:
+        return False
+    _renumber(model, base, mismatch, params, rotor_limits)
+    return True
+
+
+def _renumber(model, base, mismatch, params, rotor_limits) -> None:
+    """Write the numbers of ``mismatch`` (``_numbers``) into ``model`` (of ``base``'s
+    structure) and recompute its derived constants."""
     compiled, parts, data = base  # data: scratch for mj_setConst (same sizes)
     _check_lag(mismatch, compiled.opt.timestep, compiled.opt.integrator)
-    model = copy.copy(compiled)
     nums = _numbers(parts, mismatch, params, rotor_limits)
     ids = parts["ids"]
     model.body_mass[ids["drone"]] = nums["drone_mass"]
@@ -218,6 +253,8 @@ def make_variant(
             model.actuator_ctrlrange[a] = rng
         if mismatch.actuator_lag > 0:
             model.actuator_dynprm[a, 0] = mismatch.actuator_lag
+    model.opt.density = compiled.opt.density
+    model.opt.wind = compiled.opt.wind  # a gusty plant writes its wind here as it runs
     if mismatch.air_density > 0:
         model.opt.density = mismatch.air_density
         model.opt.wind = mismatch.wind_at(0.0)
@@ -229,7 +266,6 @@ def make_variant(
     full = np.zeros((model.nv, model.nv))
     mujoco.mj_fullM(model, data, full)
     model.stat.meaninertia = _mean(np.diag(full))
-    return model
 
 
 def _mean(values) -> float:

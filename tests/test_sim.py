@@ -242,3 +242,43 @@ def test_fused_loop_stops_on_a_non_finite_gain_as_the_general_loop(lqr_design):
     assert "step 40" in b.message and len(b.u) == 40
     np.testing.assert_array_equal(a.x_meas, b.x_meas)
     np.testing.assert_array_equal(a.u_cmd, b.u_cmd)
+
+
+def test_a_reused_plant_runs_as_a_new_one(lqr_design):
+    """Plants built in turn, each from the last one's model and data (MujocoPlant(reuse=))
+    against plants built new: every Mismatch field, the same closed loop bit for bit."""
+    from quadmj.params import Params
+    from quadmj.tracking import LQRController
+
+    X, U, design = lqr_design
+    air = {"air_density": AIR_DENSITY}
+    mismatches = [
+        Mismatch(load_mass=1.3),
+        Mismatch(drone_mass=0.8, drone_inertia=1.5),
+        Mismatch(rotor_max=0.8, load_mass=0.9),
+        Mismatch(actuator_lag=0.02),
+        Mismatch(actuator_lag=0.01, load_mass=1.2),
+        Mismatch(wind=1.0, **air),
+        Mismatch(gust=1.5, gust_period=2.0, seed=3, **air),
+        Mismatch(gust=1.0, seed=5, air_density=1.0, wind=-0.5),
+        Mismatch(link_length=1.1),
+        Mismatch(link_length=1.1, load_mass=1.3),
+        Mismatch(link_length=1.1, rotor_arm=0.9, load_mass=1.1),
+        Mismatch(),
+    ]
+    params = Params(m=0.045)
+    last, reused = None, 0
+    for mm in mismatches:
+        runs = []
+        for reuse in (None, last):
+            plant = MujocoPlant(dt=0.01, mismatch=mm, params=params, reuse=reuse)
+            reused += reuse is not None and reuse.model is None  # it was spent on this one
+            ctrl = LQRController(design, rotor_max=plant.rotor_max)
+            runs.append((plant.rotor_max, plant.weight, run_closed_loop(
+                plant, ctrl, x0=X[0] + 0.02, x_opt=X, u_opt=U)))  # fmt: skip
+        last = plant
+        (ra, wa, a), (rb, wb, b) = runs
+        assert (ra, wa, a.status) == (rb, wb, b.status), mm
+        for name in ("x", "x_meas", "u", "u_cmd"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=str(mm))
+    assert reused == 6  # each plant after one of the same structure (others build anew)
