@@ -210,20 +210,14 @@ def make_variant(
     return model
 
 
-def variant_key(
-    mismatch: Mismatch | None = None,
-    *,
-    path: str | os.PathLike | None = None,
-    params=None,
-    rotor_limits: bool = True,
-    joints: dict[str, str] | None = None,
-    actuators: tuple[str, str] = DEFAULT_ACTUATORS,
-):
-    """The structure of a variant (hashable): two variants with the same key differ only
-    in the numbers ``make_variant(reuse=True)`` sets on a copy of one compiled base.
-    None for a file that cannot be read."""
-    joints = dict(DEFAULT_JOINTS if joints is None else joints)
-    return _base_key(mismatch or Mismatch(), path, params, rotor_limits, joints, actuators)
+def variant_key(mismatch: Mismatch | None = None, *, path=None, params=None,
+                rotor_limits: bool = True):  # fmt: skip
+    """The structure of a variant (hashable) of ``make_variant``'s arguments (the default
+    joints and actuators): two variants with the same key differ only in the numbers
+    ``make_variant(reuse=True)`` sets on a copy of one compiled base. None for a file that
+    cannot be read."""
+    joints = dict(DEFAULT_JOINTS)
+    return _base_key(mismatch or Mismatch(), path, params, rotor_limits, joints, DEFAULT_ACTUATORS)
 
 
 def renumber_variant(model: mujoco.MjModel, key, mismatch: Mismatch, *, params=None,
