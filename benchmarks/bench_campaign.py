@@ -118,6 +118,34 @@ def shipped_size(spec) -> dict:
     return {"bytes": len(blob), "dumps_s": t1 - t0, "loads_s": time.perf_counter() - t1}
 
 
+def _physics_job(loops: int) -> float:
+    loop, _, _ = physics_loop()
+    loop()  # warm
+    t0 = time.perf_counter()
+    for _ in range(loops):
+        loop()
+    return time.perf_counter() - t0
+
+
+def physics_ceiling(loops: int = 8) -> dict:
+    """The machine's own scaling: bare mj_step loops (no quadmj) in 1 and in 2 processes
+    at once, in the order 1, 2, 2, 1: the throughput ratio is what 2 workers can reach
+    on this machine now (cores shared with other jobs, or hyperthreads, cap it)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("spawn")
+    rates: dict[int, list[float]] = {1: [], 2: []}
+    with ProcessPoolExecutor(2, mp_context=ctx) as pool:
+        list(pool.map(_physics_job, [1, 1]))  # start both processes
+        for n in (1, 2, 2, 1):
+            t0 = time.perf_counter()
+            list(pool.map(_physics_job, [loops] * n))
+            rates[n].append(n * loops / (time.perf_counter() - t0))
+    r1, r2 = statistics.mean(rates[1]), statistics.mean(rates[2])
+    return {"loops_per_s_1": r1, "loops_per_s_2": r2, "speedup": r2 / r1}
+
+
 def run_campaign(spec, executor) -> dict:
     from quadmj.campaign.sweep import sweep
 
@@ -158,7 +186,7 @@ def run_campaign(spec, executor) -> dict:
     }
 
 
-def scaling(executors, runs: int) -> dict:
+def scaling(executors, runs: int, ceiling: float | None = None) -> dict:
     """The same LQR campaign on 1 and 2 workers of each executor, in the order 1, 2, 2, 1
     (so that a drift of the machine's load counts against both): steady runs/s (first
     to last row: start-up and the one-off preparation excluded) and the speedup."""
@@ -187,7 +215,8 @@ def scaling(executors, runs: int) -> dict:
         print(
             f"scaling {name}, {spec.n_runs} LQR runs x4 (1, 2, 2, 1 workers): steady "
             f"{rate[1]:.1f} -> {rate[2]:.1f} runs/s = x{o['steady_speedup']:.2f} (floor "
-            f"1.8; whole campaigns with start-up and preparation x{o['speedup']:.2f}); "
+            f"1.8; the machine's own x{ceiling or float('nan'):.2f}; whole campaigns with "
+            f"start-up and preparation x{o['speedup']:.2f}); "
             f"per run in a worker (1 / 2 workers) CPU {w[1] * 1e3:.0f} / {w[2] * 1e3:.0f} "
             f"ms, wall {ww[1] * 1e3:.0f} / {ww[2] * 1e3:.0f} ms; with 2 workers "
             f"{busy:.2f} cores busy running and {main_cpu * 1e3:.1f} ms of the main "
@@ -234,7 +263,12 @@ def main() -> None:
             f"{sh['bytes'] / 1e6:.1f} MB pickled ({sh['dumps_s'] * 1e3:.0f} ms to pickle, "
             f"{sh['loads_s'] * 1e3:.0f} ms to unpickle)"
         )
-        out["scaling"] = scaling(executors, args.scaling_runs)
+        out["ceiling"] = ce = physics_ceiling()
+        print(
+            f"the machine now: bare mj_step loops in 2 processes at once run x"
+            f"{ce['speedup']:.2f} the throughput of 1 (what 2 workers can reach here)"
+        )
+        out["scaling"] = scaling(executors, args.scaling_runs, ce["speedup"])
     if "full" in parts:
         out["full"] = {}
         for ctrl, n in (("lqr", args.lqr), ("mpc", args.mpc)):
