@@ -908,7 +908,7 @@ def _add_sweep_parser(sub) -> None:
         ),
         epilog=(
             "examples:\n"
-            "  quadmj sweep --task 2 --vary load_mass=0.5:1.6 --vary actuator_lag=0:0.03 "
+            "  quadmj sweep --task 2 --vary load_mass=0.5:1.6 --vary actuator_lag=0.002:0.03 "
             "--samples 64 --out runs/sweep\n"
             "  quadmj sweep --controllers lqr --vary alpha=-1:1 --vary theta=-0.4:0.4 "
             "--workers 2\n"
@@ -1174,8 +1174,9 @@ def _add_tune_parser(sub) -> None:
         ),
         epilog=(
             "examples:\n"
-            "  quadmj tune --controller lqr --vary load_mass=0.5:1.6 --vary actuator_lag=0:0.03 "
-            "--train-samples 16 --val-samples 32 --trials 40 --out runs/tune-lqr\n"
+            "  quadmj tune --controller lqr --vary load_mass=0.5:1.6 "
+            "--vary actuator_lag=0.002:0.03 --train-samples 16 --val-samples 32 --trials 40 "
+            "--out runs/tune-lqr\n"
             "  quadmj tune ... --sampler cmaes --param Qi=1e3:1e6 --space space.toml\n"
             "  several processes or machines on one study (same command, shared database):\n"
             "  quadmj tune ... --storage postgresql://user:pw@db-host/quadmj --trials 200\n"

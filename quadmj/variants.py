@@ -37,7 +37,14 @@ from quadmj.errors import InputError
 from quadmj.io import parse_pairs
 from quadmj.twin import DEFAULT_ACTUATORS, DEFAULT_JOINTS, load_spec
 
-__all__ = ["AIR_DENSITY", "Mismatch", "make_variant", "renumber_variant", "variant_key"]
+__all__ = [
+    "AIR_DENSITY",
+    "Mismatch",
+    "check_lag",
+    "make_variant",
+    "renumber_variant",
+    "variant_key",
+]
 
 AIR_DENSITY = 1.204  # kg/m^3, dry air at 20 C
 #: RK4's stability interval on the negative real axis: a first-order lag with time
@@ -236,7 +243,7 @@ def _renumber(model, base, mismatch, params, rotor_limits) -> None:
     """Write the numbers of ``mismatch`` (``_numbers``) into ``model`` (of ``base``'s
     structure) and recompute its derived constants."""
     compiled, parts, data = base  # data: scratch for mj_setConst (same sizes)
-    _check_lag(mismatch, compiled.opt.timestep, compiled.opt.integrator)
+    check_lag(mismatch, compiled.opt.timestep, compiled.opt.integrator)
     nums = _numbers(parts, mismatch, params, rotor_limits)
     ids = parts["ids"]
     model.body_mass[ids["drone"]] = nums["drone_mass"]
@@ -300,7 +307,9 @@ def _base_key(mismatch, path, params, rotor_limits, joints, actuators):
     )
 
 
-def _check_lag(mismatch: Mismatch, timestep: float, integrator) -> None:
+def check_lag(mismatch: Mismatch, timestep: float, integrator) -> None:
+    """InputError when the mismatch's rotor lag is too short for the model's integrator
+    at its timestep (RK4: lag >= timestep / 2.785); 0 (no lag) always passes."""
     h = float(timestep)
     if (
         mismatch.actuator_lag > 0
@@ -371,7 +380,7 @@ def _variant_spec(mismatch, path, params, rotor_limits, joints, actuators):
             f"the model lacks the joints {sorted(joints.values())} or the actuators "
             f"{list(actuators)} (with sites) that a variant edits"
         )
-    _check_lag(mismatch, spec.option.timestep, spec.option.integrator)
+    check_lag(mismatch, spec.option.timestep, spec.option.integrator)
     parts = {
         "file": {
             **_file_quantities(drone, load, sites),

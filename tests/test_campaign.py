@@ -113,6 +113,7 @@ def check_complete(out, spec) -> list[dict]:
         (["--vary", "alpha=a:1"], "must be a number"),
         (["--controllers", "lqr,pid"], "unknown controller 'pid'"),
         (["--vary", "wind=0:2"], "not a valid plant"),
+        (["--vary", "actuator_lag=0:0.03", "--samples", "40"], "RK4 at the model's timestep"),
         (["--task", "7"], "unknown task"),
     ],
 )

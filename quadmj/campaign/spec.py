@@ -368,8 +368,18 @@ class CampaignSpec:
         object.__setattr__(self, "overrides", dict(self.overrides))
         get_task(self.task, self.overrides)  # unknown task or bad override: InputError now
         # Every scenario must be a valid plant: build them all now (cheap), not in a worker.
-        for point in self.scenarios():
-            self.scenario(point)
+        lagged = [p for p in self.scenarios() if self.scenario(p).mismatch.actuator_lag > 0]
+        if lagged and self.run.plant == "mujoco":  # a lag the model's integrator can take
+            from quadmj.twin import load_spec
+            from quadmj.variants import check_lag
+
+            option = load_spec(self.run.model_path).option
+            for point in lagged:
+                try:
+                    check_lag(self.scenario(point).mismatch, option.timestep, option.integrator)
+                except InputError as exc:
+                    values = ", ".join(f"{k}={v:g}" for k, v in point.values.items())
+                    raise InputError(f"scenario {values} is not a valid plant: {exc}") from None
 
     # -- sampling
     @property
