@@ -888,7 +888,7 @@ _SWEEP_SPEC_FLAGS = (
     "task", "set", "config", "controllers", "vary", "samples", "seed", "perturb", "mismatch",
     "noise", "plant", "model", "rotor_limits", "no_anti_windup", "no_integral", "terminal",
     "horizon", "mpc_weights", "qp", "mpc_bounds", "relinearize", "qp_budget",
-    "sim_duration", "tol", "tol_window",
+    "sim_duration", "tol", "tol_window", "sensors", "estimator", "sensor_noise", "process_noise",
 )  # fmt: skip
 
 
@@ -947,6 +947,15 @@ def _add_sweep_parser(sub) -> None:
     )
     p.add_argument("--mismatch", metavar="NAME=VALUE,...", help="base plant changes")
     p.add_argument("--noise", type=float, metavar="STD", help="base sensor noise std")
+    p.add_argument(
+        "--sensors",
+        choices=("full", "pose+encoder", "pose+imu"),
+        help="output feedback as in track: measure with these sensors, control the estimate "
+        "(the sensor_noise axis scales their noise)",
+    )
+    p.add_argument("--estimator", choices=("ekf", "iekf", "none"), help="for --sensors (ekf)")
+    p.add_argument("--sensor-noise", metavar="NAME=VALUE,...", help="as in track")
+    p.add_argument("--process-noise", metavar="NAME=VALUE,...", help="as in track")
     p.add_argument("--plant", choices=("mujoco", "model"), help="plant (default mujoco)")
     p.add_argument("--model", metavar="FILE.xml", help="MJCF of the MuJoCo plant")
     p.add_argument(
@@ -1053,6 +1062,10 @@ def _sweep_spec(args: argparse.Namespace):
             "sim_duration": args.sim_duration,
             "tol": args.tol,
             "tol_window": args.tol_window,
+            "sensors": args.sensors,
+            "estimator": args.estimator,
+            "sensor_noise": args.sensor_noise,
+            "process_noise": args.process_noise,
         }.items()
         if v is not None
     }

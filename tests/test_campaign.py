@@ -22,6 +22,7 @@ from quadmj.campaign import evaluate as ev
 from quadmj.campaign.executors import DaskLocal, DaskScheduler, ProcessPool
 from quadmj.campaign.report import wilson
 from quadmj.campaign.spec import CampaignSpec, RunOptions, parse_axis
+from quadmj.campaign.store import read_spec
 from quadmj.campaign.sweep import sweep
 from quadmj.cli import main
 
@@ -115,6 +116,8 @@ def check_complete(out, spec) -> list[dict]:
         (["--vary", "wind=0:2"], "not a valid plant"),
         (["--vary", "actuator_lag=0:0.03", "--samples", "40"], "RK4 at the model's timestep"),
         (["--task", "7"], "unknown task"),
+        (["--vary", "sensor_noise=0.5:2"], "give run.sensors"),
+        (["--sensors", "pose+encoder", "--estimator", "none"], "needs an estimator"),
     ],
 )
 def test_bad_specs_exit_2_with_one_line(tmp_path, capsys, argv, words):
@@ -255,6 +258,38 @@ def test_a_run_that_raises_is_recorded_and_the_rest_goes_on(tmp_path):
     assert shown["final_error"] == pytest.approx(row["final_error"], rel=1e-12)
     assert shown["verdict"] == row["verdict"]
     assert main([*show, "--run", "s9-nope"]) == 2
+
+
+def test_output_feedback_campaign_with_a_sensor_noise_axis(tmp_path):
+    """Sensors and an EKF in every run, their noise scaled by an axis: the scale reaches
+    each scenario, the rows are the runs done directly, show re-runs the same run."""
+    from quadmj.sensors import SensorNoise
+
+    argv = ["sweep", "--controllers", "lqr", "--sensors", "pose+encoder", "--vary",
+            "sensor_noise=0.5:3", "--samples", "3", "--sim-duration", "0.5", "--tol", "0.05",
+            "--tol-window", "0.2", "--jobs", "2", "--no-plots", "--quiet",
+            "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    spec = CampaignSpec.from_dict(read_spec(tmp_path))
+    assert spec.run.sensors == "pose+encoder" and spec.to_dict()["run"]["sensors"] == "pose+encoder"
+    rows = check_complete(tmp_path, spec)
+    prepared = ev.prepare_all(spec)
+    for item, point in zip(ev.run_items(spec), spec.scenarios()):
+        scale = point.values["sensor_noise"]
+        assert item.scenario.sensors == "pose+encoder"
+        assert item.scenario.sensor_noise == SensorNoise().scaled(scale)
+        row = next(r for r in rows if r["run_id"] == item.run_id)
+        assert json.loads(row["scenario"])["sensors"] == "pose+encoder"
+        direct = ev.run_one(prepared["lqr"], item)
+        assert row["final_error"] == pytest.approx(direct["final_error"], rel=1e-12)
+    worst = json.loads((tmp_path / "summary.json").read_text())["controllers"]["lqr"]
+    show = ["sweep", "show", str(tmp_path), "--run", worst["worst_run_id"], "--no-video"]
+    assert main([*show, "--no-plots", "--quiet"]) == 0
+    shown = json.loads((tmp_path / "show" / worst["worst_run_id"] / "summary.json").read_text())
+    row = next(r for r in rows if r["run_id"] == worst["worst_run_id"])
+    assert shown["sensors"] == "pose+encoder"
+    assert shown["final_error"] == pytest.approx(row["final_error"], rel=1e-12)
+    assert "sensors" not in small_spec().to_dict()["run"]  # older campaigns' specs match
 
 
 def test_the_shipped_lqr_design_runs_as_the_full_one():

@@ -16,7 +16,8 @@ Axes (``NAME=LO:HI`` or ``NAME=a,b,c``):
 Names come from ``AXES`` (extensible with ``register_axis``): every ``quadmj.variants.
 Mismatch`` field (scales, air, wind, gusts, lag, ``seed`` = the gust phases), every initial
 offset of ``--perturb`` (``quadmj.model.STATE_NAMES``; a varied offset replaces the base
-one), ``noise`` (sensor noise std on every state) and ``noise_seed``.
+one), ``noise`` (sensor noise std on every state), ``noise_seed`` and, with output
+feedback (``RunOptions.sensors``), ``sensor_noise`` (a scale on every sensor noise std).
 
 Common random numbers: scenarios do not depend on the controllers, so every controller
 faces exactly the same draws; each scenario also carries a ``scenario_seed`` (from
@@ -147,6 +148,14 @@ def _register_defaults() -> None:
         register_axis(AxisKind(name, _perturb_setter(name), f"initial offset of {name} from x*_0"))
     register_axis(AxisKind("noise", _set("noise", float), "sensor noise std", lower=0.0))
     register_axis(
+        AxisKind(
+            "sensor_noise",
+            _set("sensor_noise_scale", float),
+            "scale of every sensor noise std of the output feedback (run.sensors)",
+            lower=0.0,
+        )
+    )
+    register_axis(
         AxisKind("noise_seed", _set("noise_seed", int), "sensor noise seed", integer=True)
     )
 
@@ -250,6 +259,10 @@ def parse_axis(text: str | None = None, *, name: str | None = None, value: Any =
 
 # -- run options and the spec ------------------------------------------------------------
 
+#: Run options added after campaigns were first stored, with their defaults: a spec
+#: leaves them out of ``to_dict`` at these values, so older databases still match.
+_LATER_RUN_OPTIONS = {"sensors": None, "estimator": "ekf", "sensor_noise": "", "process_noise": ""}
+
 
 @dataclasses.dataclass(frozen=True)
 class RunOptions:
@@ -262,7 +275,10 @@ class RunOptions:
     a number judges the MPC under that real-time budget, machine-dependent);
     sim_duration [s] (None: the whole trajectory); tol [m] and
     tol_window [s]: the verdict (tracked when the position error stays <= tol over the
-    last tol_window seconds)."""
+    last tol_window seconds); sensors (None: the true state; else a
+    ``quadmj.sensors.SENSOR_SETS`` name), estimator (ekf | iekf | none), sensor_noise and
+    process_noise (NAME=VALUE,... as ``track``'s flags): output feedback, as
+    ``track --sensors``."""
 
     plant: str = "mujoco"
     model_path: str | None = None
@@ -279,8 +295,20 @@ class RunOptions:
     sim_duration: float | None = None
     tol: float = 0.005
     tol_window: float = 5.0
+    sensors: str | None = None
+    estimator: str = "ekf"
+    sensor_noise: str = ""
+    process_noise: str = ""
 
     def __post_init__(self) -> None:
+        from quadmj.estimation import ProcessNoise, check_output_feedback
+        from quadmj.sensors import SensorNoise
+
+        check_output_feedback(self.sensors, self.estimator)
+        for name, kind in (("sensor_noise", SensorNoise), ("process_noise", ProcessNoise)):
+            if not isinstance(getattr(self, name), str):
+                raise InputError(f"{name} must be NAME=VALUE,... text, got {getattr(self, name)!r}")
+            kind.parse(getattr(self, name) or None)
         if self.qp not in ("daqp", "osqp"):
             raise InputError(f"qp must be daqp or osqp, got {self.qp!r}")
         if self.mpc_bounds not in ("rotor", "report"):
@@ -367,6 +395,11 @@ class CampaignSpec:
             raise InputError(f"noise must be >= 0, got {self.noise:g}")
         object.__setattr__(self, "overrides", dict(self.overrides))
         get_task(self.task, self.overrides)  # unknown task or bad override: InputError now
+        if "sensor_noise" in names and self.run.sensors is None:
+            raise InputError(
+                "the sensor_noise axis scales the noise of the output feedback's sensors: "
+                "give run.sensors (--sensors full|pose+encoder|pose+imu)"
+            )
         # Every scenario must be a valid plant: build them all now (cheap), not in a worker.
         lagged = [p for p in self.scenarios() if self.scenario(p).mismatch.actuator_lag > 0]
         if lagged and self.run.plant == "mujoco":  # a lag the model's integrator can take
@@ -435,6 +468,7 @@ class CampaignSpec:
 
     def scenario(self, point: ScenarioPoint):
         """The ``quadmj.sim.Scenario`` of a point: the base scenario with its values."""
+        from quadmj.sensors import SensorNoise
         from quadmj.sim import Scenario
         from quadmj.variants import Mismatch
 
@@ -444,15 +478,23 @@ class CampaignSpec:
             "mismatch": dataclasses.asdict(base),
             "noise": self.noise,
             "noise_seed": point.scenario_seed,
+            "sensor_noise_scale": 1.0,
         }
         for name, value in point.values.items():
             AXES[name].apply(fields, value)
+        r = self.run
         try:
             return Scenario(
                 perturb=fields["perturb"],
                 mismatch=Mismatch(**fields["mismatch"]),
                 noise_std=fields["noise"],
                 seed=fields["noise_seed"],
+                sensors=r.sensors,
+                estimator=r.estimator,
+                sensor_noise=SensorNoise.parse(r.sensor_noise or None).scaled(
+                    fields["sensor_noise_scale"]
+                ),
+                process_noise=r.process_noise or None,
             )
         except InputError as exc:
             values = ", ".join(f"{k}={v:g}" for k, v in point.values.items())
@@ -470,7 +512,11 @@ class CampaignSpec:
             "perturb": dict(self.perturb),
             "mismatch": self.mismatch,
             "noise": self.noise,
-            "run": dataclasses.asdict(self.run),
+            "run": {
+                k: v
+                for k, v in dataclasses.asdict(self.run).items()
+                if k not in _LATER_RUN_OPTIONS or v != _LATER_RUN_OPTIONS[k]
+            },
             "overrides": {k: _plain(v) for k, v in sorted(self.overrides.items())},
         }
 

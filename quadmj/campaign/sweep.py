@@ -123,12 +123,20 @@ def _complete_row(item, row: dict) -> dict:
 
 
 def _scenario_dict(scenario) -> dict[str, Any]:
-    return {
+    out = {
         "perturb": dict(scenario.perturb),
         "mismatch": dataclasses.asdict(scenario.mismatch),
         "noise_std": scenario.noise_std,
         "seed": scenario.seed,
     }
+    if scenario.sensors is not None:  # output feedback
+        out.update(
+            sensors=scenario.sensors,
+            estimator=scenario.estimator,
+            sensor_noise=scenario.sensor_noise.to_dict(),
+            process_noise=scenario.process_noise.to_dict(),
+        )
+    return out
 
 
 def show(
@@ -177,6 +185,10 @@ def show(
         mismatch=Mismatch(**data["mismatch"]),
         noise_std=data["noise_std"],
         seed=data["seed"],
+        sensors=data.get("sensors"),
+        estimator=data.get("estimator", "ekf"),
+        sensor_noise=data.get("sensor_noise"),
+        process_noise=data.get("process_noise"),
     )
     settings = track_settings(spec, row["controller"], scenario)
     target = out / "show" / row["run_id"]
