@@ -29,6 +29,7 @@ import copy
 import dataclasses
 import math
 import os
+import threading
 
 import mujoco
 import numpy as np
@@ -242,8 +243,14 @@ def renumber_variant(model: mujoco.MjModel, key, mismatch: Mismatch, *, params=N
 def _renumber(model, base, mismatch, params, rotor_limits) -> None:
     """Write the numbers of ``mismatch`` (``_numbers``) into ``model`` (of ``base``'s
     structure) and recompute its derived constants."""
-    compiled, parts, data = base  # data: scratch for mj_setConst (same sizes)
+    compiled = base[0]
     check_lag(mismatch, compiled.opt.timestep, compiled.opt.integrator)
+    with _SCRATCH_LOCK:  # the base's scratch MjData serves one thread at a time
+        _renumber_into(model, base, mismatch, params, rotor_limits)
+
+
+def _renumber_into(model, base, mismatch, params, rotor_limits) -> None:
+    compiled, parts, data = base  # data: scratch for mj_setConst (same sizes)
     nums = _numbers(parts, mismatch, params, rotor_limits)
     ids = parts["ids"]
     model.body_mass[ids["drone"]] = nums["drone_mass"]
@@ -281,6 +288,7 @@ def _mean(values) -> float:
 #: scratch MjData), the oldest dropped beyond _MAX_BASES.
 _BASES: dict = {}
 _MAX_BASES = 8
+_SCRATCH_LOCK = threading.Lock()
 
 
 def _base_key(mismatch, path, params, rotor_limits, joints, actuators):
