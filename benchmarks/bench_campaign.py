@@ -231,7 +231,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--lqr", type=int, default=1000, help="LQR runs of the full campaign")
     ap.add_argument("--mpc", type=int, default=200, help="MPC runs of the full campaign")
-    ap.add_argument("--scaling-runs", type=int, default=60, help="LQR runs per scaling campaign")
+    ap.add_argument("--scaling-runs", type=int, default=120, help="LQR runs per scaling campaign")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--single-runs", type=int, default=10, help="LQR runs per single repeat")
     ap.add_argument("--only", default="single,scaling,full")

@@ -172,10 +172,11 @@ def _lost(exc) -> bool:
 
 
 def default_runs_per_task(n_items: int, workers: int) -> int:
-    """Runs per Dask task: 1 to 8, so that every worker still gets >= 8 tasks (the load
-    stays balanced to the end). A task costs the scheduler, in the main process, ~1-5 ms
-    (submit, result, release): one per LQR run (~60 ms) would take a tenth of a core."""
-    return max(1, min(8, n_items // (8 * max(1, workers))))
+    """Runs per Dask task: 1 to 32, so that every worker still gets >= 8 tasks (the load
+    stays balanced to the end). A task costs the main process (client and, for a
+    LocalCluster, the scheduler) ~5-10 ms of CPU here: one task per LQR run (~50 ms)
+    would take a fifth of a core."""
+    return max(1, min(32, n_items // (8 * max(1, workers))))
 
 
 class _Dask:
