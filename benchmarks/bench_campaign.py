@@ -12,7 +12,8 @@ medians of ``--repeats`` (physics, single), of two campaigns per worker count (s
 run 1, 2, 2, 1 workers) or one campaign each (full); the machine's load average is
 printed beside them, since the machine may be shared. Campaign wall times include
 starting the executor and shipping the prepared designs; "steady" rates are measured
-between the first and the last row.
+from the moment every worker has delivered a row (its start-up behind it) to the last
+row.
 
 The floors of issue 10: ``--only single`` (per-worker LQR throughput >= 80 % of the
 physics-only speed) and ``--only scaling`` (>= 1.8x from 1 to 2 workers, steady rate;
@@ -152,19 +153,24 @@ def run_campaign(spec, executor) -> dict:
     stamps: list[tuple[float, float]] = []  # (wall, this process's CPU) at each row
     cpu_rows: list[float] = []
     wall_rows: list[float] = []
+    first: dict[str, int] = {}  # worker -> index of its first row
 
     def on_row(k, row):
         stamps.append((time.perf_counter(), time.process_time()))
         cpu_rows.append(row.get("cpu_s") or 0.0)
         wall_rows.append(row.get("wall_s") or 0.0)
+        first.setdefault(row.get("worker") or "", len(stamps) - 1)
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         res = sweep(spec, tmp, executor=executor, plots=False, on_row=on_row)
         total = time.perf_counter() - t0
     n = res.ran
-    span = stamps[-1][0] - stamps[0][0] if n > 1 else 0.0
-    steady = (n - 1) / span if span > 0 else None
+    # steady: from the moment every worker has delivered a row (its start-up and first
+    # run behind it) to the last row
+    k0 = max(first.values()) if first else 0
+    span = stamps[-1][0] - stamps[k0][0] if n - k0 > 1 else 0.0
+    steady = (n - 1 - k0) / span if span > 0 else None
     verdicts = {c: {k: v for k, v in s.items() if k in ("tracked", "offset", "diverged",
                 "error")} for c, s in res.summary["controllers"].items()}  # fmt: skip
     return {
@@ -177,8 +183,8 @@ def run_campaign(spec, executor) -> dict:
         "steady_runs_per_s": steady,
         # between the first and the last row: the workers' CPU per second (how many cores
         # the runs kept busy), the main process's CPU per run (database, scheduling)
-        "busy_workers": sum(cpu_rows[1:]) / span if span > 0 else None,
-        "main_cpu_per_run_s": (stamps[-1][1] - stamps[0][1]) / (n - 1) if n > 1 else None,
+        "busy_workers": sum(cpu_rows[k0 + 1 :]) / span if span > 0 else None,
+        "main_cpu_per_run_s": (stamps[-1][1] - stamps[k0][1]) / (n - 1 - k0) if span else None,
         "worker_cpu_per_run_s": statistics.median(cpu_rows),
         "worker_wall_per_run_s": statistics.median(wall_rows),
         "verdicts": verdicts,
@@ -188,8 +194,9 @@ def run_campaign(spec, executor) -> dict:
 
 def scaling(executors, runs: int, ceiling: float | None = None) -> dict:
     """The same LQR campaign on 1 and 2 workers of each executor, in the order 1, 2, 2, 1
-    (so that a drift of the machine's load counts against both): steady runs/s (first
-    to last row: start-up and the one-off preparation excluded) and the speedup."""
+    (so that a drift of the machine's load counts against both): steady runs/s (once
+    every worker has delivered a row: start-up and the one-off preparation excluded)
+    and the speedup."""
     from quadmj.campaign.executors import DaskLocal, ProcessPool
 
     spec = campaign(["lqr"], runs)
