@@ -169,6 +169,8 @@ def run_campaign(spec, executor) -> dict:
     # steady: from the moment every worker has delivered a row (its start-up and first
     # run behind it) to the last row
     k0 = max(first.values()) if first else 0
+    while k0 + 1 < n and stamps[k0 + 1][0] - stamps[k0][0] < 1e-3:
+        k0 += 1  # the rest of that task's rows (a Dask task returns several at once)
     span = stamps[-1][0] - stamps[k0][0] if n - k0 > 1 else 0.0
     steady = (n - 1 - k0) / span if span > 0 else None
     verdicts = {c: {k: v for k, v in s.items() if k in ("tracked", "offset", "diverged",
