@@ -187,8 +187,9 @@ def make_variant(
     numbers that MuJoCo's compiler copies as they are (load_mass, drone_mass,
     drone_inertia, rotor_max, actuator_lag when both lag, air_density and wind when both
     have air) is a copy of that compiled model with those numbers set and the derived
-    constants recomputed (``mujoco.mj_setConst``): the same model as compiling it, ~100x
-    faster (tested field by field). The geometry (link_length, rotor_arm), the file, the
+    constants recomputed (``mujoco.mj_setConst``): the same model as compiling it
+    (tested field by field), ~1 ms instead of ~7 ms (``renumber_variant`` on a model of
+    one's own: ~0.3 ms). The geometry (link_length, rotor_arm), the file, the
     params and the limits select the compiled base. False: always compile.
     """
     mismatch = mismatch or Mismatch()
