@@ -261,6 +261,7 @@ def test_a_reused_plant_runs_as_a_new_one(lqr_design):
         Mismatch(wind=1.0, **air),
         Mismatch(gust=1.5, gust_period=2.0, seed=3, **air),
         Mismatch(gust=1.0, seed=5, air_density=1.0, wind=-0.5),
+        Mismatch(wind=0.7, air_density=1.1),  # after a run that wrote gusts into opt.wind
         Mismatch(link_length=1.1),
         Mismatch(link_length=1.1, load_mass=1.3),
         Mismatch(link_length=1.1, rotor_arm=0.9, load_mass=1.1),
@@ -281,4 +282,4 @@ def test_a_reused_plant_runs_as_a_new_one(lqr_design):
         assert (ra, wa, a.status) == (rb, wb, b.status), mm
         for name in ("x", "x_meas", "u", "u_cmd"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=str(mm))
-    assert reused == 6  # each plant after one of the same structure (others build anew)
+    assert reused == 7  # each plant after one of the same structure (others build anew)
