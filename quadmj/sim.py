@@ -632,8 +632,10 @@ def _run_fused(plant, controller, *, x_opt, u_opt, steps, bounds, std, rng, prog
         step(model, data, nstep=nstep)
         if progress is not None and k % 100 == 0:
             progress(k, steps)
+    t, dt = plant.t, plant.dt
     for _ in range(done):  # the plant's clock, as its own step() advances it
-        plant.t += plant.dt
+        t += dt
+    plant.t = t
     if done == steps:
         x = plant.state()
         log[steps, _L_X : _L_X + NX] = x
