@@ -892,7 +892,7 @@ _SWEEP_SPEC_FLAGS = (
     "task", "set", "config", "controllers", "vary", "samples", "seed", "perturb", "mismatch",
     "noise", "plant", "model", "rotor_limits", "no_anti_windup", "no_integral", "terminal",
     "horizon", "mpc_weights", "qp", "mpc_bounds", "relinearize", "qp_budget",
-    "sim_duration", "tol", "tol_window",
+    "sim_duration", "tol", "tol_window", "sensors", "estimator", "sensor_noise", "process_noise",
 )  # fmt: skip
 
 
@@ -912,7 +912,7 @@ def _add_sweep_parser(sub) -> None:
         ),
         epilog=(
             "examples:\n"
-            "  quadmj sweep --task 2 --vary load_mass=0.5:1.6 --vary actuator_lag=0:0.03 "
+            "  quadmj sweep --task 2 --vary load_mass=0.5:1.6 --vary actuator_lag=0.002:0.03 "
             "--samples 64 --out runs/sweep\n"
             "  quadmj sweep --controllers lqr --vary alpha=-1:1 --vary theta=-0.4:0.4 "
             "--workers 2\n"
@@ -951,6 +951,15 @@ def _add_sweep_parser(sub) -> None:
     )
     p.add_argument("--mismatch", metavar="NAME=VALUE,...", help="base plant changes")
     p.add_argument("--noise", type=float, metavar="STD", help="base sensor noise std")
+    p.add_argument(
+        "--sensors",
+        choices=("full", "pose+encoder", "pose+imu"),
+        help="output feedback as in track: measure with these sensors, control the estimate "
+        "(the sensor_noise axis scales their noise)",
+    )
+    p.add_argument("--estimator", choices=("ekf", "iekf", "none"), help="for --sensors (ekf)")
+    p.add_argument("--sensor-noise", metavar="NAME=VALUE,...", help="as in track")
+    p.add_argument("--process-noise", metavar="NAME=VALUE,...", help="as in track")
     p.add_argument("--plant", choices=("mujoco", "model"), help="plant (default mujoco)")
     p.add_argument("--model", metavar="FILE.xml", help="MJCF of the MuJoCo plant")
     p.add_argument(
@@ -1057,6 +1066,10 @@ def _sweep_spec(args: argparse.Namespace):
             "sim_duration": args.sim_duration,
             "tol": args.tol,
             "tol_window": args.tol_window,
+            "sensors": args.sensors,
+            "estimator": args.estimator,
+            "sensor_noise": args.sensor_noise,
+            "process_noise": args.process_noise,
         }.items()
         if v is not None
     }
@@ -1178,8 +1191,9 @@ def _add_tune_parser(sub) -> None:
         ),
         epilog=(
             "examples:\n"
-            "  quadmj tune --controller lqr --vary load_mass=0.5:1.6 --vary actuator_lag=0:0.03 "
-            "--train-samples 16 --val-samples 32 --trials 40 --out runs/tune-lqr\n"
+            "  quadmj tune --controller lqr --vary load_mass=0.5:1.6 "
+            "--vary actuator_lag=0.002:0.03 --train-samples 16 --val-samples 32 --trials 40 "
+            "--out runs/tune-lqr\n"
             "  quadmj tune ... --sampler cmaes --param Qi=1e3:1e6 --space space.toml\n"
             "  several processes or machines on one study (same command, shared database):\n"
             "  quadmj tune ... --storage postgresql://user:pw@db-host/quadmj --trials 200\n"

@@ -166,6 +166,15 @@ class TrackingDesign:
         """Number of control steps along the padded trajectory."""
         return len(self.u_ref)
 
+    def for_lqr(self) -> TrackingDesign:
+        """This design without what only the MPC reads (A, B, P become empty, [0, n_e, .]):
+        the LQR's x_ref, u_ref and K are the same arrays. A quarter of the size, for
+        shipping LQR runs to workers."""
+        ne = self.ne
+        return dataclasses.replace(
+            self, A=np.empty((0, ne, ne)), B=np.empty((0, ne, NU)), P=np.empty((0, ne, ne))
+        )
+
     def error(self, t: int, x: np.ndarray, z: np.ndarray | None) -> np.ndarray:
         """e_t = [x - x*_t; z] [n_e] (z: the integral of the position error, or None)."""
         e = x - self.x_ref[min(t, len(self.x_ref) - 1)]
@@ -307,6 +316,20 @@ class LQRController:
         self._u = np.zeros(NU)
         self._out = np.zeros(2)  # (saturated, excess) of the last step
         self.stats: dict = {"saturated_steps": 0, "max_limit_excess": 0.0}
+
+    def kernel_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """(table [steps, 10 + 2 n_e], cfg [4]) of the compiled step ``_lqr_step``, for a
+        closed loop that calls it from its own compiled code (``quadmj.sim``)."""
+        return self._table, self._cfg
+
+    def kernel_done(self, mem: np.ndarray) -> None:
+        """Take back the state of such a loop: mem = [z (2), u (2), (saturated, excess)
+        of the last step, saturated steps, max limit excess]."""
+        self.z[:] = mem[0:2]
+        self._u[:] = mem[2:4]
+        self._out[:] = mem[4:6]
+        self.stats["saturated_steps"] += int(mem[6])
+        self.stats["max_limit_excess"] = max(self.stats["max_limit_excess"], float(mem[7]))
 
     def __call__(self, t: int, x: np.ndarray) -> np.ndarray:
         k = t if t < len(self._table) else len(self._table) - 1

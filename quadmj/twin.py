@@ -112,7 +112,10 @@ class TwinMap:
         *,
         joints: dict[str, str] | None = None,
         actuators: tuple[str, str] = DEFAULT_ACTUATORS,
+        data: mujoco.MjData | None = None,
     ) -> None:
+        """``data``: an MjData of ``model`` to compute the kinematics at qpos0 in (its
+        qpos is set to qpos0), instead of a new one (a plant passes its own)."""
         joints = dict(DEFAULT_JOINTS if joints is None else joints)
         if sorted(joints) != sorted(DEFAULT_JOINTS):
             raise InputError(f"joints must map exactly {sorted(DEFAULT_JOINTS)}, got {joints}")
@@ -156,7 +159,10 @@ class TwinMap:
         self.gain = gear[:, 2].copy()
 
         # Signs and offsets from the kinematics at qpos0.
-        data = mujoco.MjData(model)
+        if data is None:
+            data = mujoco.MjData(model)
+        else:
+            data.qpos[:] = model.qpos0
         mujoco.mj_kinematics(model, data)
         axes = data.xaxis[jid]
         world_dir = ((0, 1), (2, 1), (1, -1), (1, -1))  # (component, sign of +report motion)
@@ -187,13 +193,19 @@ class TwinMap:
         self.x0 = np.concatenate([self.r0, np.zeros(4)])
         split = np.array([[0.5, -0.5], [0.5, 0.5]])  # (Fs, Fd) -> (Fl, Fr)
         self.Tu = split / self.gain[:, None]
+        self.read_limits()
+        self._ids = tuple(int(i) for i in self.ctrl_ids)
+        self._gain = tuple(float(g) for g in self.gain)
+
+    def read_limits(self) -> None:
+        """(Re)read the rotors' thrust range from the model's ctrlrange (after its numbers
+        changed in place, ``quadmj.variants.renumber_variant``)."""
+        model = self.model
         limited = model.actuator_ctrllimited[self.ctrl_ids].astype(bool)
         ranges = model.actuator_ctrlrange[self.ctrl_ids] * self.gain[:, None]
         #: per-rotor thrust range [2, 2] N ((lo, hi) of Fl, Fr; +-inf where unlimited)
         self.thrust_range = np.where(limited[:, None], np.sort(ranges, axis=1), [-np.inf, np.inf])
         self._range = tuple(float(v) for v in self.thrust_range.ravel())  # scalars, hot path
-        self._ids = tuple(int(i) for i in self.ctrl_ids)
-        self._gain = tuple(float(g) for g in self.gain)
 
     @staticmethod
     def _is_descendant(model: mujoco.MjModel, body: int, ancestor: int) -> bool:

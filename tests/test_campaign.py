@@ -22,6 +22,7 @@ from quadmj.campaign import evaluate as ev
 from quadmj.campaign.executors import DaskLocal, DaskScheduler, ProcessPool
 from quadmj.campaign.report import wilson
 from quadmj.campaign.spec import CampaignSpec, RunOptions, parse_axis
+from quadmj.campaign.store import read_spec
 from quadmj.campaign.sweep import sweep
 from quadmj.cli import main
 
@@ -63,6 +64,18 @@ def slow_evaluate(prepared, item):
     return ev.run_one(prepared, item)
 
 
+def dying_evaluate(marks, prepared, item):
+    """Fault injection: scenario 1 kills its worker process every time, scenario 2 the
+    first time only (a file in ``marks`` remembers it); every other run is the real one."""
+    if item.scenario_id == 1:
+        os._exit(13)
+    mark = pathlib.Path(marks) / item.run_id
+    if item.scenario_id == 2 and not mark.exists():
+        mark.touch()
+        os._exit(13)
+    return ev.run_one(prepared, item)
+
+
 def check_complete(out, spec) -> list[dict]:
     rows = db_rows(out)
     ids = [r["run_id"] for r in rows]
@@ -101,7 +114,10 @@ def check_complete(out, spec) -> list[dict]:
         (["--vary", "alpha=a:1"], "must be a number"),
         (["--controllers", "lqr,pid"], "unknown controller 'pid'"),
         (["--vary", "wind=0:2"], "not a valid plant"),
+        (["--vary", "actuator_lag=0:0.03", "--samples", "40"], "RK4 at the model's timestep"),
         (["--task", "7"], "unknown task"),
+        (["--vary", "sensor_noise=0.5:2"], "give run.sensors"),
+        (["--sensors", "pose+encoder", "--estimator", "none"], "needs an estimator"),
     ],
 )
 def test_bad_specs_exit_2_with_one_line(tmp_path, capsys, argv, words):
@@ -244,6 +260,91 @@ def test_a_run_that_raises_is_recorded_and_the_rest_goes_on(tmp_path):
     assert main([*show, "--run", "s9-nope"]) == 2
 
 
+def test_output_feedback_campaign_with_a_sensor_noise_axis(tmp_path):
+    """Sensors and an EKF in every run, their noise scaled by an axis: the scale reaches
+    each scenario, the rows are the runs done directly, show re-runs the same run."""
+    from quadmj.sensors import SensorNoise
+
+    argv = ["sweep", "--controllers", "lqr", "--sensors", "pose+encoder", "--vary",
+            "sensor_noise=0.5:3", "--samples", "3", "--sim-duration", "0.5", "--tol", "0.05",
+            "--tol-window", "0.2", "--jobs", "2", "--no-plots", "--quiet",
+            "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    spec = CampaignSpec.from_dict(read_spec(tmp_path))
+    assert spec.run.sensors == "pose+encoder" and spec.to_dict()["run"]["sensors"] == "pose+encoder"
+    rows = check_complete(tmp_path, spec)
+    prepared = ev.prepare_all(spec)
+    for item, point in zip(ev.run_items(spec), spec.scenarios()):
+        scale = point.values["sensor_noise"]
+        assert item.scenario.sensors == "pose+encoder"
+        assert item.scenario.sensor_noise == SensorNoise().scaled(scale)
+        row = next(r for r in rows if r["run_id"] == item.run_id)
+        assert json.loads(row["scenario"])["sensors"] == "pose+encoder"
+        direct = ev.run_one(prepared["lqr"], item)
+        assert row["final_error"] == pytest.approx(direct["final_error"], rel=1e-12)
+    worst = json.loads((tmp_path / "summary.json").read_text())["controllers"]["lqr"]
+    show = ["sweep", "show", str(tmp_path), "--run", worst["worst_run_id"], "--no-video"]
+    assert main([*show, "--no-plots", "--quiet"]) == 0
+    shown = json.loads((tmp_path / "show" / worst["worst_run_id"] / "summary.json").read_text())
+    row = next(r for r in rows if r["run_id"] == worst["worst_run_id"])
+    assert shown["sensors"] == "pose+encoder"
+    assert shown["final_error"] == pytest.approx(row["final_error"], rel=1e-12)
+    assert "sensors" not in small_spec().to_dict()["run"]  # older campaigns' specs match
+
+
+def test_the_shipped_lqr_design_runs_as_the_full_one():
+    import pickle
+
+    from quadmj.runs import prepare
+
+    spec = small_spec(controllers=("lqr",), axes=(parse_axis("load_mass=0.6:1.5"),), samples=2)
+    slim = ev.prepare_all(spec)["lqr"]
+    full = prepare(spec.task_object(), ev.track_settings(spec, "lqr"))
+    assert len(pickle.dumps(slim)) < 0.4 * len(pickle.dumps(full))
+    for item in ev.run_items(spec):
+        a, b = ev.run_one(slim, item), ev.run_one(full, item)
+        for key in ("wall_s", "cpu_s", "sim_wall_s", "real_time_factor"):
+            a.pop(key), b.pop(key)
+        assert a == b
+
+
+def test_a_database_without_newer_columns_resumes(tmp_path):
+    """A campaign database written before ``cpu_s`` existed takes rows that carry it."""
+    from quadmj.campaign.store import Store
+
+    spec = small_spec()
+    Store.open(tmp_path, spec).close()
+    conn = sqlite3.connect(tmp_path / "campaign.sqlite")
+    conn.execute("ALTER TABLE runs DROP COLUMN cpu_s")
+    conn.commit()
+    conn.close()
+    row = {"run_id": "s000000-lqr", "scenario_id": 0, "controller": "lqr", "verdict": "tracked"}
+    with Store.open(tmp_path, spec) as store:
+        assert store.absent == {"cpu_s"}
+        assert store.insert({**row, "cpu_s": 0.05, "wall_s": 0.06})
+        (got,) = store.rows()
+    assert got["wall_s"] == 0.06 and "cpu_s" not in got
+
+
+def test_a_dead_pool_worker_loses_no_run_and_doubles_none(tmp_path):
+    import functools
+
+    spec = small_spec(controllers=("lqr",), axes=(parse_axis("load_mass=0.6:1.5"),), samples=5)
+    (tmp_path / "marks").mkdir()
+    evaluate = functools.partial(dying_evaluate, str(tmp_path / "marks"))
+    res = sweep(spec, tmp_path / "c", executor=ProcessPool(2), plots=False, evaluate=evaluate)
+    rows = check_complete(tmp_path / "c", spec)
+    assert res.ran == spec.n_runs
+    by_sid = {r["scenario_id"]: r for r in rows}
+    assert by_sid[1]["verdict"] == "error" and "worker died 3 times" in by_sid[1]["error"]
+    assert (tmp_path / "marks" / by_sid[2]["run_id"]).exists()  # its worker did die once
+    assert all(r["verdict"] != "error" for sid, r in by_sid.items() if sid != 1)
+    prepared = ev.prepare_all(spec)["lqr"]
+    item = ev.run_items(spec)[2]  # the run redone after its worker died: the same row
+    assert by_sid[2]["final_error"] == pytest.approx(ev.run_one(prepared, item)["final_error"],
+                                                     rel=1e-12)  # fmt: skip
+
+
 # -- Dask: a LocalCluster, and a real scheduler with two workers of which one is killed ------
 
 pytest.importorskip("distributed")
@@ -251,7 +352,8 @@ pytest.importorskip("distributed")
 
 def test_dask_local_cluster(tmp_path):
     spec = small_spec(axes=(parse_axis("load_mass=0.6:1.5"),), samples=3)
-    res = sweep(spec, tmp_path / "dask", executor=DaskLocal(2), plots=False)
+    # two runs per task: the tasks' rows are split back into runs
+    res = sweep(spec, tmp_path / "dask", executor=DaskLocal(2, runs_per_task=2), plots=False)
     assert res.ran == spec.n_runs
     rows = check_complete(tmp_path / "dask", spec)
     assert len({r["worker"] for r in rows}) >= 1
@@ -261,6 +363,33 @@ def test_dask_local_cluster(tmp_path):
         direct = ev.run_one(prepared[item.controller], item)
         assert by_id[item.run_id]["verdict"] == direct["verdict"]
         assert by_id[item.run_id]["final_error"] == pytest.approx(direct["final_error"], rel=1e-12)
+
+
+def test_dask_task_whose_worker_dies_is_redone_run_by_run(tmp_path):
+    """A task of three runs, one of which kills its worker: Dask gives up on the task
+    (KilledWorker, at once with allowed-failures 0); its runs are redone one per task,
+    and only the killer becomes an error row. (worker-saturation 1: a worker holds one
+    task at a time, so that no other task dies with it.)"""
+    import functools
+
+    import dask
+
+    spec = small_spec(controllers=("lqr",), axes=(parse_axis("load_mass=0.6:1.5"),), samples=6)
+    (tmp_path / "marks").mkdir()
+    for sid in (0, 2, 3, 4, 5):  # only scenario 1 kills its worker (every time)
+        (tmp_path / "marks" / f"s{sid:06d}-lqr").touch()
+    evaluate = functools.partial(dying_evaluate, str(tmp_path / "marks"))
+    cfg = {
+        "distributed.scheduler.allowed-failures": 0,
+        "distributed.scheduler.worker-saturation": 1.0,
+    }
+    with dask.config.set(cfg):
+        ex = DaskLocal(2, runs_per_task=3)
+        sweep(spec, tmp_path / "c", executor=ex, plots=False, evaluate=evaluate)
+    rows = check_complete(tmp_path / "c", spec)
+    bad = [r for r in rows if r["verdict"] == "error"]
+    assert [r["scenario_id"] for r in bad] == [1]
+    assert bad[0]["error"].startswith("KilledWorker: ")
 
 
 def _held_by(dask_scheduler, name):

@@ -155,3 +155,131 @@ def test_a_run_far_from_the_trajectory_is_declared_diverged():
     # stopped when the fall speed g t passed 1 m/s
     assert cl.t[-1] == pytest.approx(1.0 / 9.81, abs=0.011)
     assert abs(cl.x[-1, 5]) > 1.0 and np.all(np.abs(cl.x[:-1, 5]) <= 1.0)
+
+
+# -- the fused LQR loop (run_closed_loop(fast=True)) against the general loop ----------------
+
+
+@pytest.fixture(scope="module")
+def lqr_design():
+    """A TV-LQR about a moving trajectory of the design model (3 s, a pitch manoeuvre)."""
+    from quadmj.tracking import TrackingConfig, TrackingWeights, design_tracking
+
+    x0, u0 = hover()
+    t = np.arange(300) * 0.01
+    U = np.column_stack([np.full(300, u0[0]), 2e-4 * np.sin(2 * np.pi * t / 1.5)])
+    X = model.rollout(x0, U, dt=0.01)
+    cfg = TrackingConfig()
+    weights = TrackingWeights(Q=cfg.Q, R=cfg.R, QT=cfg.Q, Qi=cfg.Qi)
+    return X, U, design_tracking(X, U, weights=weights, dt=0.01)
+
+
+def _both_loops(design, X, U, *, mismatch=None, rotor_max=0.66708, anti_windup=True, **kw):
+    from quadmj.sim import _fusable
+    from quadmj.tracking import LQRController
+
+    out = []
+    for fast in (False, True):
+        ctrl = LQRController(design, rotor_max=rotor_max, anti_windup=anti_windup)
+        plant = MujocoPlant(dt=0.01, mismatch=mismatch)
+        assert _fusable(plant, ctrl)  # so fast=True does take the fused loop
+        ticks = []
+        cl = run_closed_loop(
+            plant,
+            ctrl,
+            x_opt=X,
+            u_opt=U,
+            fast=fast,
+            progress=lambda k, n, ticks=ticks: ticks.append((k, n)),
+            **kw,
+        )
+        out.append((cl, ctrl, ticks))
+    return out
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        dict(x0_off={"alpha": 0.3, "theta": 0.25}),  # saturates the rotors at the start
+        dict(x0_off={"theta": 0.1}, noise_std=0.002, seed=5),
+        dict(x0_off={"xp": 0.1}, mismatch=Mismatch(load_mass=1.4, actuator_lag=0.02)),
+        dict(x0_off={"alpha": 0.3}, anti_windup=False, rotor_max=None),
+        dict(x0_off={"theta": 1.45}),  # diverges: the pitch bound
+        dict(x0_off={"vx": 2.0}, divergence={"any": 1.9}),  # diverges: the bound on any state
+    ],
+)
+def test_fused_lqr_loop_is_the_general_loop_bit_for_bit(lqr_design, case):
+    X, U, design = lqr_design
+    case = dict(case)
+    off = case.pop("x0_off")
+    x0 = Scenario(perturb=off).initial_state(X[0])
+    (a, ca, ta), (b, cb, tb) = _both_loops(design, X, U, x0=x0, **case)
+    for name in ("t", "x", "x_meas", "u", "u_cmd", "x_opt", "u_opt"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.status, a.message, a.rotor_max, a.weight) == (
+        b.status,
+        b.message,
+        b.rotor_max,
+        b.weight,
+    )
+    assert ta == tb
+    np.testing.assert_array_equal(ca.z, cb.z)
+    if off.get("theta", 0) > 1 or "divergence" in case:
+        assert a.status == "diverged"
+    else:
+        assert a.status == "ok" and len(a.u) == len(U)
+
+
+def test_fused_loop_stops_on_a_non_finite_gain_as_the_general_loop(lqr_design):
+    import dataclasses
+
+    X, U, design = lqr_design
+    K = design.K.copy()
+    K[40, 0, 3] = np.nan
+    bad = dataclasses.replace(design, K=K)
+    (a, _, _), (b, _, _) = _both_loops(bad, X, U, x0=X[0] + 0.01)
+    assert a.status == b.status == "diverged" and a.message == b.message
+    assert "step 40" in b.message and len(b.u) == 40
+    np.testing.assert_array_equal(a.x_meas, b.x_meas)
+    np.testing.assert_array_equal(a.u_cmd, b.u_cmd)
+
+
+def test_a_reused_plant_runs_as_a_new_one(lqr_design):
+    """Plants built in turn, each from the last one's model and data (MujocoPlant(reuse=))
+    against plants built new: every Mismatch field, the same closed loop bit for bit."""
+    from quadmj.params import Params
+    from quadmj.tracking import LQRController
+
+    X, U, design = lqr_design
+    air = {"air_density": AIR_DENSITY}
+    mismatches = [
+        Mismatch(load_mass=1.3),
+        Mismatch(drone_mass=0.8, drone_inertia=1.5),
+        Mismatch(rotor_max=0.8, load_mass=0.9),
+        Mismatch(actuator_lag=0.02),
+        Mismatch(actuator_lag=0.01, load_mass=1.2),
+        Mismatch(wind=1.0, **air),
+        Mismatch(gust=1.5, gust_period=2.0, seed=3, **air),
+        Mismatch(gust=1.0, seed=5, air_density=1.0, wind=-0.5),
+        Mismatch(wind=0.7, air_density=1.1),  # after a run that wrote gusts into opt.wind
+        Mismatch(link_length=1.1),
+        Mismatch(link_length=1.1, load_mass=1.3),
+        Mismatch(link_length=1.1, rotor_arm=0.9, load_mass=1.1),
+        Mismatch(),
+    ]
+    params = Params(m=0.045)
+    last, reused = None, 0
+    for mm in mismatches:
+        runs = []
+        for reuse in (None, last):
+            plant = MujocoPlant(dt=0.01, mismatch=mm, params=params, reuse=reuse)
+            reused += reuse is not None and reuse.model is None  # it was spent on this one
+            ctrl = LQRController(design, rotor_max=plant.rotor_max)
+            runs.append((plant.rotor_max, plant.weight, run_closed_loop(
+                plant, ctrl, x0=X[0] + 0.02, x_opt=X, u_opt=U)))  # fmt: skip
+        last = plant
+        (ra, wa, a), (rb, wb, b) = runs
+        assert (ra, wa, a.status) == (rb, wb, b.status), mm
+        for name in ("x", "x_meas", "u", "u_cmd"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=str(mm))
+    assert reused == 7  # each plant after one of the same structure (others build anew)

@@ -91,11 +91,18 @@ def run_items(spec) -> list[RunItem]:
 
 def prepare_all(spec) -> dict[str, Any]:
     """controller -> ``quadmj.runs.Prepared``: the optimal trajectory and the design,
-    computed once per (task, controller, settings)."""
+    computed once per (task, controller, settings). The LQR's design is shipped without
+    the linearization and cost-to-go only the MPC reads (``TrackingDesign.for_lqr``)."""
     from quadmj.runs import prepare
 
     task = spec.task_object()
-    return {c: prepare(task, track_settings(spec, c)) for c in spec.controllers}
+    out = {}
+    for c in spec.controllers:
+        prepared = prepare(task, track_settings(spec, c))
+        if c == "lqr":
+            prepared = dataclasses.replace(prepared, design=prepared.design.for_lqr())
+        out[c] = prepared
+    return out
 
 
 def worker_name() -> str:
@@ -106,9 +113,9 @@ def run_one(prepared, item: RunItem) -> dict[str, Any]:
     """Run ``item`` with ``prepared`` and return its row (see ``quadmj.campaign.store``)."""
     from quadmj.runs import simulate
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = simulate(prepared, item.scenario)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     cl, m, v = res.closed_loop, res.metrics, res.verdict
     row: dict[str, Any] = {
         "verdict": v.verdict,
@@ -121,6 +128,7 @@ def run_one(prepared, item: RunItem) -> dict[str, Any]:
         "tail_error": v.window_error,
         "settling_time_s": m.get("settling_time_s"),
         "wall_s": wall,
+        "cpu_s": cpu,
         "sim_wall_s": cl.wall_time_s,
         "steps": len(cl.u),
         "real_time_factor": float(cl.t[-1] / max(cl.wall_time_s, 1e-12)),
