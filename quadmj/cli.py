@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import os
 import sys
@@ -114,15 +115,30 @@ def _print_table(rows: list[tuple[str, str]]) -> None:
         print(f"  {key:<{width}}  {value}")
 
 
-def _cmd_optimize(args: argparse.Namespace) -> int:
-    from quadmj.outputs import optimize_name
-    from quadmj.runs import optimize
+@contextlib.contextmanager
+def _no_cyclic_gc():
+    """Python's cyclic garbage collector off for a short, bounded command: its passes over
+    the ~10^6 long-lived objects that importing numba and matplotlib creates cost ~0.15 s
+    of a ~1 s command (and the memory held by cycles meanwhile is a few MB)."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
-    task = _task_from_args(args)
-    out = args.out or f"runs/{args.name or optimize_name(task)}"
-    run = optimize(
-        task, out, plots=not args.no_plots, progress=_show_progress(args), force=args.force
-    )
+
+def _cmd_optimize(args: argparse.Namespace) -> int:
+    with _no_cyclic_gc():
+        from quadmj.outputs import optimize_name
+        from quadmj.runs import optimize
+
+        task = _task_from_args(args)
+        out = args.out or f"runs/{args.name or optimize_name(task)}"
+        run = optimize(
+            task, out, plots=not args.no_plots, progress=_show_progress(args), force=args.force
+        )
     res = run.result
     with _stdout_guard():
         _print_optimize(args, task, run)

@@ -24,6 +24,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from quadmj.chart import Chart, Panel
 from quadmj.checks import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 from quadmj.io import atomic_path
 
@@ -142,6 +143,20 @@ def _ticks(ax, *, integer_x: bool = False) -> None:
         ax.yaxis.set_major_locator(MaxNLocator(5))
 
 
+def _state_grid(title: str) -> tuple[Chart, list[Panel]]:
+    """The 5 x 2 panels of the 8 states and 2 inputs (shared time axis), labelled."""
+    chart = Chart((11, 11), title=title, dpi=_DPI)
+    panels = chart.grid(
+        5, 2, left=0.08, right=0.985, bottom=0.05, top=0.955, hspace=0.12, wspace=0.22
+    )
+    names, units = STATE_NAMES + INPUT_NAMES, STATE_UNITS + INPUT_UNITS
+    for i, p in enumerate(panels):
+        p.ylabel = f"{_LABELS[names[i]]} [{units[i]}]"
+    for p in panels[-2:]:
+        p.xlabel = "t [s]"
+    return chart, panels
+
+
 def plot_trajectory(
     path,
     t,
@@ -158,119 +173,99 @@ def plot_trajectory(
     """All 8 states and 2 inputs: optimal (x: [TT, 8], u: [TT-1, 2]) against the desired
     curve (x_ref, u_ref), with the trajectories of ``iterates`` {k: (X, U)} if given.
 
-    ``iterates_path``: also write the figure with the iterates added there (titled
-    ``iterates_title``), reusing the drawn figure (about half the cost of a second one);
-    ``iterates`` then go only into that file.
+    ``iterates_path``: also write the chart with the iterates added there (titled
+    ``iterates_title``); ``iterates`` then go only into that file.
     """
-    fig, axes = _grid(title)
+    chart, panels = _state_grid(title)
     t = np.asarray(t)
-    for i, ax in enumerate(axes):
-        is_state = i < 8
-        tt = t if is_state else t[:-1]
-        col = i if is_state else i - 8
-        ref = x_ref[:, col] if is_state else u_ref[:, col]
-        opt = x[:, col] if is_state else u[:, col]
-        _line(ax, tt, ref, color=_COLORS["ref"], lw=1.3, ls="--", label="desired")
-        _line(ax, tt, opt, color=_COLORS["opt"], lw=1.6, label="optimal")
-        _label(ax, i)
-    for ax in axes[-2:]:
-        ax.set_xlabel("t [s]")
+    for i, p in enumerate(panels):
+        tt = t if i < 8 else t[:-1]
+        ref = x_ref[:, i] if i < 8 else u_ref[:, i - 8]
+        opt = x[:, i] if i < 8 else u[:, i - 8]
+        p.line(tt, ref, color=_COLORS["ref"], lw=1.3, ls="--", label="desired")
+        p.line(tt, opt, color=_COLORS["opt"], lw=1.6, label="optimal")
+    panels[0].legend("upper left")
     if iterates_path is None:
-        _add_iterates(axes, t, iterates)
-        axes[0].legend(loc="upper left", fontsize=8)
-        return _save(fig, path)
-    axes[0].legend(loc="upper left", fontsize=8)
-    _save(fig, path)
-    _add_iterates(axes, t, iterates)
-    axes[0].legend(loc="upper left", fontsize=8)
-    fig.suptitle(iterates_title, y=0.995, va="top")
-    _save(fig, iterates_path)
+        _add_iterates(panels, t, iterates)
+        return chart.save(path)
+    chart.save(path)
+    _add_iterates(panels, t, iterates)
+    chart.title = iterates_title
+    chart.save(iterates_path)
     return pathlib.Path(path)
 
 
-def _add_iterates(axes, t, iterates) -> None:
+def _add_iterates(panels: list[Panel], t, iterates) -> None:
     """The trajectories {k: (X, U)} as dotted grey lines under the others."""
-    from matplotlib import colormaps
-
-    shades = colormaps["Greys"](np.linspace(0.35, 0.75, max(len(iterates or {}), 1)))
-    for shade, (k, (Xk, Uk)) in zip(shades, sorted((iterates or {}).items())):
-        for i, ax in enumerate(axes):
+    items = sorted((iterates or {}).items())
+    shades = np.linspace(0.74, 0.32, max(len(items), 1))  # light (first) to dark (last)
+    for shade, (k, (Xk, Uk)) in zip(shades, items):
+        grey = "#" + f"{round(255 * shade):02x}" * 3
+        for i, p in enumerate(panels):
             data = Xk[:, i] if i < 8 else Uk[:, i - 8]
             tt = t if i < 8 else t[:-1]
-            _line(ax, tt, data, color=shade, lw=1.0, ls=":", label=f"iteration {k}", zorder=1.5)
+            p.line(tt, data, color=grey, lw=1.0, ls=":", label=f"iteration {k}", zorder=1.5)
 
 
 def plot_armijo(path, profiles: Sequence) -> pathlib.Path:
     """J(gamma) along the closed-loop update with the Armijo line J + c gamma dJ and the
     tangent J + gamma dJ, one panel per ``ArmijoProfile`` (first and last iterations)."""
     n = max(len(profiles), 1)
-    fig = _figure((5.5 * n, 4.2), left=0.1 / n, right=1 - 0.02 / n, bottom=0.12, top=0.92)
-    fig.subplots_adjust(wspace=0.25)
-    axes = fig.subplots(1, n, squeeze=False)
-    for ax, prof in zip(axes[0], profiles):
+    chart = Chart((5.5 * n, 4.2), dpi=_DPI)
+    panels = chart.grid(
+        1, n, left=0.16 / n, right=1 - 0.02 / n, bottom=0.12, top=0.92, wspace=0.3, sharex=False
+    )
+    for p, prof in zip(panels, profiles):
         g = prof.gammas
-        ax.plot(g, prof.costs, color=_COLORS["opt"], lw=1.8, label="J(γ)")
-        ax.plot(
+        p.line(g, prof.costs, color=_COLORS["opt"], lw=1.8, label="J(γ)")
+        p.line(
             g,
             prof.cost + prof.c * g * prof.dJ,
             color=_COLORS["ref"],
             ls="--",
             label=f"Armijo line (c = {prof.c:g})",
         )
-        ax.plot(g, prof.cost + g * prof.dJ, color=_COLORS["bound"], ls=":", label="tangent")
-        ax.axvline(
-            prof.accepted,
-            color=_COLORS["sys"],
-            lw=1,
-            label=f"accepted γ = {prof.accepted:.3g}",
+        p.line(g, prof.cost + g * prof.dJ, color=_COLORS["bound"], ls=":", label="tangent")
+        p.vline(
+            prof.accepted, color=_COLORS["sys"], lw=1.0, label=f"accepted γ = {prof.accepted:.3g}"
         )
-        lo, hi = np.min(prof.costs), np.max(prof.costs)
-        ax.set_ylim(lo - 0.1 * (hi - lo + 1e-12), hi + 0.1 * (hi - lo + 1e-12))
-        ax.set_title(f"Armijo, iteration {prof.k}")
-        ax.set_xlabel("step size γ")
-        ax.set_ylabel("cost J")
-        _ticks(ax)
-        ax.legend(fontsize=8)
-    return _save(fig, path)
+        lo, hi = float(np.min(prof.costs)), float(np.max(prof.costs))
+        p.ylim = (lo - 0.1 * (hi - lo + 1e-12), hi + 0.1 * (hi - lo + 1e-12))
+        p.title = f"Armijo, iteration {prof.k}"
+        p.xlabel, p.ylabel = "step size γ", "cost J"
+        p.legend("best")
+    return chart.save(path)
 
 
 def plot_convergence(path, log: Sequence, *, final_cost: float) -> pathlib.Path:
     """Semilog plots along the iterations: ||dU|| (the report's descent measure), -dJ,
     the cost J and J - J_final."""
-    k = np.array([it.k for it in log])
-    fig = _figure((11, 4.2), left=0.07, right=0.985, bottom=0.12, top=0.92, wspace=0.2)
-    axes = fig.subplots(1, 2)
-    ax = axes[0]
-    ax.semilogy(
-        k,
-        [max(it.du_norm, 1e-300) for it in log],
-        "o-",
-        color=_COLORS["opt"],
-        label="‖Δu‖",
+    k = np.array([it.k for it in log], dtype=float)
+    chart = Chart((11, 4.2), dpi=_DPI)
+    left, right = chart.grid(
+        1, 2, left=0.07, right=0.985, bottom=0.12, top=0.92, wspace=0.2, sharex=False
     )
-    ax.semilogy(
+    for p, title in ((left, "Descent direction"), (right, "Cost")):
+        p.ylog, p.integer_x, p.title, p.xlabel = True, True, title, "iteration"
+    du = [max(it.du_norm, 1e-300) for it in log]
+    left.line(k, du, color=_COLORS["opt"], marker="o", label="‖Δu‖")
+    left.line(
         k,
         [max(-it.dJ, 1e-300) for it in log],
-        "s--",
         color=_COLORS["ref"],
+        ls="--",
+        marker="s",
         label="−∇J·Δu",
     )
-    ax.set_title("Descent direction")
-    ax.set_xlabel("iteration")
-    _ticks(ax, integer_x=True)
-    ax.legend()
-    ax = axes[1]
     cost = np.array([it.cost for it in log])
-    ax.semilogy(k, cost, "o-", color=_COLORS["opt"], label="J")
+    right.line(k, cost, color=_COLORS["opt"], marker="o", label="J")
     gap = cost - final_cost
     keep = gap > 0
     if np.any(keep):
-        ax.semilogy(k[keep], gap[keep], "s--", color=_COLORS["ref"], label="J − J*")
-    ax.set_title("Cost")
-    ax.set_xlabel("iteration")
-    _ticks(ax, integer_x=True)
-    ax.legend()
-    return _save(fig, path)
+        right.line(k[keep], gap[keep], color=_COLORS["ref"], ls="--", marker="s", label="J − J*")
+    left.legend("upper right", size=10)
+    right.legend("upper right", size=10)
+    return chart.save(path)
 
 
 def plot_tracking(path, t, x, u, x_opt, u_opt, *, title: str) -> pathlib.Path:

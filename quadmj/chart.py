@@ -1,0 +1,613 @@
+"""Fast charts: panels of curves drawn straight onto matplotlib's Agg renderer.
+
+A matplotlib ``Figure`` of ten ``Axes`` costs ~0.3 s to build and draw here, most of it in
+the axes' tick machinery (every tick is a few artists, laid out on every draw). The
+report's plots need only curves, markers, a grid, tick labels, axis labels, a title and a
+legend per panel, so ``Chart`` lays those out once by hand and paints them with
+``matplotlib.backends.backend_agg.RendererAgg`` (matplotlib's own antialiased renderer and
+fonts; no Figure, Axes or pyplot), ~10x cheaper per panel.
+
+Coordinates: a panel's rectangle is (left, bottom, width, height) in fractions of the
+chart; data are mapped through the panel's limits (linearly, or by log10 with ``ylog``).
+Limits follow the data with 5 % margins (as matplotlib's) unless set; ticks are at most ~6
+round numbers per axis (1, 2, 2.5, 5 times a power of ten; decades on a log axis).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import pathlib
+import struct
+import zlib
+
+import numpy as np
+
+from quadmj.io import atomic_path
+
+__all__ = ["Chart", "Panel", "nice_ticks", "png_bytes"]
+
+_GRID = "#b0b0b0"
+_EDGE = "#000000"
+_FONT_SIZE = 10.0  # points: tick labels, axis labels
+_TITLE_SIZE = 12.0
+_TICK_LEN = 3.5  # points
+#: rendered texts, (text, size, rotation, colour, dpi) -> (image, origin, -, metrics)
+_TEXT_CACHE: dict[tuple, tuple] = {}
+
+
+def nice_ticks(lo: float, hi: float, *, most: int = 6, integer: bool = False) -> np.ndarray:
+    """Round tick values in [lo, hi]: steps of 1, 2, 2.5 or 5 times a power of ten, at most
+    ``most`` of them (``integer``: whole-number steps only)."""
+    if not (np.isfinite(lo) and np.isfinite(hi)) or hi <= lo:
+        return np.array([lo]) if np.isfinite(lo) else np.array([])
+    raw = (hi - lo) / max(most - 1, 1)
+    mag = 10.0 ** math.floor(math.log10(raw))
+    for mult in (1.0, 2.0, 2.5, 5.0, 10.0):
+        step = mult * mag
+        if integer and (step < 1.0 or mult == 2.5):
+            continue
+        if (hi - lo) / step <= most - 1 + 1e-9:
+            break
+    if integer:
+        step = max(step, 1.0)
+    first = math.ceil(lo / step - 1e-9)
+    ticks = (first + np.arange(math.floor(hi / step + 1e-9) - first + 1)) * step
+    return np.where(np.abs(ticks) < 1e-12 * step, 0.0, ticks)
+
+
+def _tick_labels(ticks: np.ndarray, log: bool) -> list[str]:
+    if log:
+        return [f"{10.0**v:.0e}" for v in ticks]
+    if len(ticks) < 2:
+        return [f"{v:g}" for v in ticks]
+    step = float(np.min(np.diff(ticks)))
+    big = float(np.max(np.abs(ticks)))
+    if big >= 1e5 or 0 < big < 1e-4:
+        digits = max(0, math.ceil(math.log10(big / step) - 1e-9))
+        return [f"{v:.{digits}e}" if v else "0" for v in ticks]
+    decimals = max(0, -math.floor(math.log10(step) + 1e-9))
+    if any(abs(round(v, decimals) - v) > 1e-9 * step for v in ticks):
+        decimals += 1  # a step of 2.5 10^k
+    return [f"{v:.{decimals}f}".replace("-", "−") for v in ticks]
+
+
+@dataclasses.dataclass
+class _Item:
+    kind: str  # "line", "fill", "hline", "vline"
+    x: np.ndarray
+    y: np.ndarray
+    y2: np.ndarray | None
+    color: str
+    lw: float
+    ls: str
+    marker: str | None
+    label: str | None
+    zorder: float
+    alpha: float
+
+
+class Panel:
+    """One rectangle of a ``Chart``: curves, a grid, ticks, labels and a legend."""
+
+    def __init__(
+        self,
+        rect: tuple[float, float, float, float],
+        *,
+        title: str | None = None,
+        xlabel: str | None = None,
+        ylabel: str | None = None,
+        ylog: bool = False,
+        integer_x: bool = False,
+        xticklabels: bool = True,
+    ) -> None:
+        self.rect = rect
+        self.title, self.xlabel, self.ylabel = title, xlabel, ylabel
+        self.ylog, self.integer_x, self.xticklabels = ylog, integer_x, xticklabels
+        self.items: list[_Item] = []
+        self.notes: list[tuple[float, float, str, str, float]] = []
+        self.xlim: tuple[float, float] | None = None
+        self.ylim: tuple[float, float] | None = None
+        self.legend_loc: str | None = None
+        self.legend_size = 8.0
+        self.share: list[Panel] = [self]  # panels with the same x limits
+
+    def line(
+        self,
+        x,
+        y,
+        *,
+        color: str,
+        lw: float = 1.5,
+        ls: str = "-",
+        marker: str | None = None,
+        label: str | None = None,
+        zorder: float = 2.0,
+        alpha: float = 1.0,
+    ) -> None:
+        """A curve (ls '-', '--', ':' or '' for markers only; marker 'o', 's' or None)."""
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        if x.shape != y.shape or x.ndim != 1:
+            raise ValueError(f"x and y must be 1-d of one length, got {x.shape}, {y.shape}")
+        self.items.append(_Item("line", x, y, None, color, lw, ls, marker, label, zorder, alpha))
+
+    def hline(self, y: float, **style) -> None:
+        """A horizontal line across the panel at y (style as ``line``)."""
+        self._rule("hline", y, style)
+
+    def vline(self, x: float, **style) -> None:
+        """A vertical line across the panel at x (style as ``line``)."""
+        self._rule("vline", x, style)
+
+    def _rule(self, kind: str, value: float, style: dict) -> None:
+        v = np.array([float(value)])
+        item = _Item(
+            kind,
+            v,
+            v,
+            None,
+            style.pop("color"),
+            style.pop("lw", 1.0),
+            style.pop("ls", "-"),
+            None,
+            style.pop("label", None),
+            style.pop("zorder", 2.0),
+            style.pop("alpha", 1.0),
+        )
+        if style:
+            raise TypeError(f"unknown style {sorted(style)}")
+        self.items.append(item)
+
+    def fill(self, x, lo, hi, *, color: str, alpha: float = 0.3, label: str | None = None) -> None:
+        """The band lo <= y <= hi along x."""
+        x, lo, hi = (np.asarray(a, dtype=float) for a in (x, lo, hi))
+        self.items.append(_Item("fill", x, lo, hi, color, 0.0, "-", None, label, 1.0, alpha))
+
+    def note(self, fx: float, fy: float, text: str, *, color: str = _EDGE, size: float = 8.0):
+        """Text with its top-left corner at (fx, fy), fractions of the panel."""
+        self.notes.append((fx, fy, text, color, size))
+
+    def legend(self, loc: str = "best", *, size: float = 8.0) -> None:
+        """A legend of the labelled items: 'best' (the corner with the least data), or
+        'upper left', 'upper right', 'lower left', 'lower right'."""
+        self.legend_loc, self.legend_size = loc, size
+
+    # -- limits ------------------------------------------------------------------------
+
+    def _y(self, y: np.ndarray) -> np.ndarray:
+        if not self.ylog:
+            return y
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(y > 0, np.log10(np.where(y > 0, y, 1.0)), np.nan)
+
+    def _data_range(self, axis: str) -> tuple[float, float]:
+        lo, hi = np.inf, -np.inf
+        for it in self.items:
+            if axis == "x":
+                if it.kind == "hline":
+                    continue
+                vals = [it.x]
+            else:
+                if it.kind == "vline":
+                    continue
+                vals = [self._y(it.y)] + ([self._y(it.y2)] if it.y2 is not None else [])
+            for v in vals:
+                v = v[np.isfinite(v)]
+                if v.size:
+                    lo, hi = min(lo, float(v.min())), max(hi, float(v.max()))
+        return lo, hi
+
+    @staticmethod
+    def _pad(lo: float, hi: float) -> tuple[float, float]:
+        if not np.isfinite(lo):
+            return 0.0, 1.0
+        if hi - lo <= 1e-12 * max(abs(lo), abs(hi), 1e-300):
+            half = 0.05 * abs(lo) if lo else 1.0
+            return lo - half, hi + half
+        pad = 0.05 * (hi - lo)
+        return lo - pad, hi + pad
+
+    def limits(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """((x0, x1), (y0, y1)) as drawn (y in log10 units for ``ylog``)."""
+        if self.xlim is not None:
+            xl = self.xlim
+        else:
+            ranges = [p._data_range("x") for p in self.share]
+            xl = self._pad(min(r[0] for r in ranges), max(r[1] for r in ranges))
+        if self.ylim is not None:
+            yl = tuple(self._y(np.asarray(self.ylim, dtype=float)))
+        else:
+            yl = self._pad(*self._data_range("y"))
+        return xl, yl  # type: ignore[return-value]
+
+
+class Chart:
+    """A PNG of panels. ``size``: (width, height) in inches; ``dpi``: pixels per inch."""
+
+    def __init__(self, size: tuple[float, float], *, title: str | None = None, dpi: float = 110):
+        self.size, self.title, self.dpi = size, title, dpi
+        self.panels: list[Panel] = []
+
+    def panel(self, rect: tuple[float, float, float, float], **options) -> Panel:
+        """A new panel at ``rect`` (fractions of the chart; options of ``Panel``)."""
+        p = Panel(rect, **options)
+        self.panels.append(p)
+        return p
+
+    def grid(
+        self,
+        rows: int,
+        cols: int,
+        *,
+        left: float,
+        right: float,
+        bottom: float,
+        top: float,
+        hspace: float = 0.1,
+        wspace: float = 0.2,
+        height_ratios=None,
+        sharex: bool = True,
+    ) -> list[Panel]:
+        """rows x cols panels, row by row; ``hspace``, ``wspace``: gaps as fractions of the
+        mean panel height and width (as matplotlib's ``subplots_adjust``). With ``sharex``
+        all panels have the same x limits and only the bottom row shows x tick labels."""
+        ratios = np.ones(rows) if height_ratios is None else np.asarray(height_ratios, float)
+        w = (right - left) / (cols + wspace * (cols - 1))
+        h_mean = (top - bottom) / (rows + hspace * (rows - 1))
+        heights = ratios / ratios.mean() * h_mean
+        panels, y_top = [], top
+        for r in range(rows):
+            for c in range(cols):
+                rect = (left + c * w * (1 + wspace), y_top - heights[r], w, heights[r])
+                panels.append(self.panel(rect, xticklabels=not sharex or r == rows - 1))
+            y_top -= heights[r] + hspace * h_mean
+        if sharex:
+            for p in panels:
+                p.share = panels
+        return panels
+
+    def render(self) -> np.ndarray:
+        """The chart's pixels, uint8 [height, width, 4] (RGBA)."""
+        return _Painter(self).paint()
+
+    def save(self, path: str | os.PathLike) -> pathlib.Path:
+        """Render and write the PNG atomically (``png_bytes``)."""
+        data = png_bytes(self.render(), dpi=self.dpi)
+        path = pathlib.Path(path)
+        with atomic_path(path, ".png") as tmp:
+            tmp.write_bytes(data)
+        return path
+
+
+def png_bytes(rgba: np.ndarray, *, dpi: float | None = None) -> bytes:
+    """An RGB PNG of ``rgba`` (uint8 [height, width, 3 or 4]; alpha dropped): rows
+    unfiltered, deflated at zlib level 1 (plots are mostly flat colour: ~1.6x faster to
+    write than Pillow's adaptive filters at the same level, files ~10 % larger)."""
+    h, w = rgba.shape[:2]
+    raw = np.zeros((h, 1 + 3 * w), dtype=np.uint8)  # a filter byte (0: none) per row
+    raw[:, 1:].reshape(h, w, 3)[:] = rgba[:, :, :3]
+    body = zlib.compress(raw.tobytes(), 1)
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        crc = zlib.crc32(kind + data) & 0xFFFFFFFF
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
+
+    head = chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))  # 8-bit RGB
+    if dpi:
+        ppm = round(dpi / 0.0254)
+        head += chunk(b"pHYs", struct.pack(">IIB", ppm, ppm, 1))
+    return b"\x89PNG\r\n\x1a\n" + head + chunk(b"IDAT", body) + chunk(b"IEND", b"")
+
+
+class _Painter:
+    """Paints one ``Chart`` on a ``RendererAgg`` (display coordinates: pixels, y up)."""
+
+    def __init__(self, chart: Chart) -> None:
+        from matplotlib.backends.backend_agg import RendererAgg
+        from matplotlib.font_manager import FontProperties
+
+        self.chart = chart
+        self.W = round(chart.size[0] * chart.dpi)
+        self.H = round(chart.size[1] * chart.dpi)
+        self.r = RendererAgg(self.W, self.H, chart.dpi)
+        self.px = chart.dpi / 72.0  # pixels per point
+        self._fonts: dict[float, object] = {}
+        self._FontProperties = FontProperties
+
+    # -- primitives ----------------------------------------------------------------------
+
+    def font(self, size: float):
+        if size not in self._fonts:
+            self._fonts[size] = self._FontProperties(size=size)
+        return self._fonts[size]
+
+    def gc(self, color, lw=1.0, ls="-", alpha=1.0, clip=None):
+        from matplotlib.colors import to_rgba
+
+        g = self.r.new_gc()
+        g.set_antialiased(True)
+        g.set_foreground(to_rgba(color, alpha), isRGBA=True)
+        g.set_linewidth(lw)
+        g.set_capstyle("projecting" if ls == "-" else "butt")
+        g.set_joinstyle("round")
+        if ls == "--":
+            g.set_dashes(0, [3.7 * lw, 1.6 * lw])
+        elif ls == ":":
+            g.set_dashes(0, [1.0 * lw, 1.65 * lw])
+        if clip is not None:
+            from matplotlib.transforms import Bbox
+
+            g.set_clip_rectangle(Bbox.from_bounds(*clip))
+        return g
+
+    def path(self, g, xy: np.ndarray, *, codes=None, face=None) -> None:
+        from matplotlib.path import Path
+        from matplotlib.transforms import IdentityTransform
+
+        self.r.draw_path(g, Path(xy, codes), IdentityTransform(), face)
+
+    def segments(self, g, segs: list[tuple[float, float, float, float]]) -> None:
+        """Straight segments (x0, y0, x1, y1) as one path."""
+        if not segs:
+            return
+        from matplotlib.path import Path
+
+        xy = np.asarray(segs, dtype=float).reshape(-1, 2)
+        codes = np.tile([Path.MOVETO, Path.LINETO], len(segs)).astype(np.uint8)
+        self.path(g, xy, codes=codes)
+
+    def text_size(self, s: str, size: float) -> tuple[float, float, float]:
+        """(width, height, descent) in pixels."""
+        return self.glyphs(s, size, 0, _EDGE)[3]
+
+    def glyphs(self, s: str, size: float, rot: int, color: str):
+        """``s`` rendered once per process (image [h, w, 4] bottom row first, and the
+        baseline origin in it (ox, oy), pixels, y up) with its (width, height, descent):
+        tick labels repeat across panels and charts, and FreeType's rendering is the
+        costliest part of a text."""
+        key = (s, size, rot, color, self.chart.dpi)
+        if key not in _TEXT_CACHE:
+            w, h, d = self.r.get_text_width_height_descent(s, self.font(size), False)
+            m = 2  # margin, pixels
+            tw, th = math.ceil(w) + 2 * m, math.ceil(h) + 2 * m
+            if rot:
+                tw, th = th, tw
+            from matplotlib.backends.backend_agg import RendererAgg
+
+            tiny = RendererAgg(tw, th, self.chart.dpi)
+            g = self.gc(color)
+            if rot == 0:  # baseline at m + d from the bottom
+                tiny.draw_text(g, m, th - (m + d), s, self.font(size), 0)
+                origin = (m, m + d)
+            else:  # reads upwards from the bottom; the baseline m + h - d from the left
+                tiny.draw_text(g, m + h - d, th - m, s, self.font(size), 90)
+                origin = (m + h - d, m)
+            image = np.ascontiguousarray(np.asarray(tiny.buffer_rgba())[::-1])
+            _TEXT_CACHE[key] = (image, origin, None, (w, h, d))
+        return _TEXT_CACHE[key]
+
+    def text(
+        self, x, y, s, *, size=_FONT_SIZE, ha="left", va="baseline", rot=0, color=_EDGE
+    ) -> None:
+        """``s`` anchored at (x, y) (pixels, y up): ha left/center/right, va
+        top/center/baseline/bottom; rot 0 or 90 (reading upwards)."""
+        image, (ox, oy), _, (w, h, d) = self.glyphs(s, size, rot, color)
+        along = {"left": 0.0, "center": -0.5 * w, "right": -w}[ha]
+        across = {"top": -(h - d), "center": -0.5 * (h - 2 * d), "baseline": 0.0, "bottom": d}[va]
+        if rot == 0:  # baseline origin at (x + along, y + across)
+            bx, by = x + along, y + across
+        else:  # baseline (vertical) at x - across, starting at y + along
+            bx, by = x - across, y + along
+        self.r.draw_image(self.gc(color), round(bx - ox), round(by - oy), image)
+
+    # -- the chart -----------------------------------------------------------------------
+
+    def paint(self) -> np.ndarray:
+        # white background
+        self.path(
+            self.gc("white", 0.0),
+            np.array([[0, 0], [self.W, 0], [self.W, self.H], [0, self.H], [0, 0]], float),
+            face=(1, 1, 1, 1),
+        )
+        for p in self.chart.panels:
+            self.panel(p)
+        if self.chart.title:
+            self.text(
+                0.5 * self.W,
+                self.H - 0.005 * self.H - 2,
+                self.chart.title,
+                size=_TITLE_SIZE,
+                ha="center",
+                va="top",
+            )
+        return np.asarray(self.r.buffer_rgba())
+
+    def panel(self, p: Panel) -> None:
+        L, B, Wf, Hf = p.rect
+        x0, y0, w, h = L * self.W, B * self.H, Wf * self.W, Hf * self.H
+        (xa, xb), (ya, yb) = p.limits()
+        sx, sy = w / (xb - xa), h / (yb - ya)
+
+        def to_px(x, y):
+            return np.column_stack([x0 + (x - xa) * sx, y0 + (y - ya) * sy])
+
+        xt = nice_ticks(xa, xb, most=6, integer=p.integer_x)
+        yt = nice_ticks(ya, yb, most=6, integer=p.ylog)
+        xt = xt[(xt >= xa) & (xt <= xb)]
+        yt = yt[(yt >= ya) & (yt <= yb)]
+        # grid
+        grid = [(x0 + (v - xa) * sx, y0, x0 + (v - xa) * sx, y0 + h) for v in xt]
+        grid += [(x0, y0 + (v - ya) * sy, x0 + w, y0 + (v - ya) * sy) for v in yt]
+        self.segments(self.gc(_GRID, 0.8, alpha=0.3), grid)
+        # data, by z-order
+        clip = (x0, y0, w, h)
+        for it in sorted(p.items, key=lambda it: it.zorder):
+            self.item(p, it, to_px, clip, (xa, xb), (ya, yb))
+        # frame and ticks
+        frame = np.array([[x0, y0], [x0 + w, y0], [x0 + w, y0 + h], [x0, y0 + h], [x0, y0]])
+        self.path(self.gc(_EDGE, 0.8), frame)
+        tl = _TICK_LEN * self.px
+        ticks = [(x0 + (v - xa) * sx, y0, x0 + (v - xa) * sx, y0 - tl) for v in xt]
+        ticks += [(x0, y0 + (v - ya) * sy, x0 - tl, y0 + (v - ya) * sy) for v in yt]
+        self.segments(self.gc(_EDGE, 0.8), ticks)
+        pad = 3.5 * self.px
+        if p.xticklabels:
+            for v, s in zip(xt, _tick_labels(xt, False)):
+                self.text(x0 + (v - xa) * sx, y0 - tl - pad, s, ha="center", va="top")
+        widest = 0.0
+        for v, s in zip(yt, _tick_labels(yt, p.ylog)):
+            self.text(x0 - tl - pad, y0 + (v - ya) * sy, s, ha="right", va="center")
+            widest = max(widest, self.text_size(s, _FONT_SIZE)[0])
+        if p.ylabel:
+            self.text(
+                x0 - tl - 2 * pad - widest, y0 + 0.5 * h, p.ylabel, ha="center", va="bottom", rot=90
+            )
+        if p.xlabel:
+            below = tl + pad + (self.text_size("0", _FONT_SIZE)[1] + pad if p.xticklabels else 0)
+            self.text(x0 + 0.5 * w, y0 - below, p.xlabel, ha="center", va="top")
+        if p.title:
+            self.text(
+                x0 + 0.5 * w,
+                y0 + h + 6 * self.px,
+                p.title,
+                size=_TITLE_SIZE,
+                ha="center",
+                va="baseline",
+            )
+        for fx, fy, s, color, size in p.notes:
+            self.text(x0 + fx * w, y0 + fy * h, s, size=size, va="top", color=color)
+        if p.legend_loc:
+            self.legend(p, to_px, clip)
+
+    def item(self, p: Panel, it: _Item, to_px, clip, xl, yl) -> None:
+        if it.kind == "hline":
+            y = float(p._y(it.y)[0])
+            xy = to_px(np.array(xl), np.array([y, y]))
+        elif it.kind == "vline":
+            xy = to_px(np.array([it.x[0]] * 2), np.array(yl))
+        elif it.kind == "fill":
+            lo, hi = p._y(it.y), p._y(it.y2)
+            ok = np.isfinite(lo) & np.isfinite(hi)
+            xs = np.concatenate([it.x[ok], it.x[ok][::-1]])
+            ys = np.concatenate([hi[ok], lo[ok][::-1]])
+            if xs.size:
+                self.path(
+                    self.gc(it.color, 0.0, alpha=it.alpha, clip=clip),
+                    to_px(xs, ys),
+                    face=_rgba(it.color, it.alpha),
+                )
+            return
+        else:
+            x, y = _thin(it.x, p._y(it.y), clip[2])
+            xy = to_px(x, y)
+        if it.ls:
+            self.path(self.gc(it.color, it.lw, it.ls, it.alpha, clip), xy)
+        if it.marker:
+            self.markers(it, xy, clip)
+
+    def markers(self, it: _Item, xy: np.ndarray, clip, size: float = 6.0) -> None:
+        from matplotlib.path import Path
+        from matplotlib.transforms import Affine2D, IdentityTransform
+
+        shape = Path.unit_circle() if it.marker == "o" else Path.unit_rectangle()
+        half = 0.5 * size * self.px
+        trans = (
+            Affine2D().scale(half)
+            if it.marker == "o"
+            else Affine2D().translate(-0.5, -0.5).scale(2 * half)
+        )
+        ok = np.all(np.isfinite(xy), axis=1)
+        g = self.gc(it.color, 1.0, alpha=it.alpha, clip=clip)
+        self.r.draw_markers(
+            g, shape, trans, Path(xy[ok]), IdentityTransform(), _rgba(it.color, it.alpha)
+        )
+
+    def legend(self, p: Panel, to_px, clip) -> None:
+        entries = [it for it in p.items if it.label]
+        if not entries:
+            return
+        size = p.legend_size
+        px = self.px
+        line_w, gap, pad = 22 * px, 6 * px, 4 * px
+        row_h = max(self.text_size("Hg", size)[1] for _ in (0,)) + 2.5 * px
+        text_w = max(self.text_size(it.label, size)[0] for it in entries)
+        bw, bh = pad * 2 + line_w + gap + text_w, pad * 2 + row_h * len(entries)
+        x0, y0, w, h = clip
+        inset = 5 * px
+        corners = {
+            "upper left": (x0 + inset, y0 + h - inset - bh),
+            "upper right": (x0 + w - inset - bw, y0 + h - inset - bh),
+            "lower left": (x0 + inset, y0 + inset),
+            "lower right": (x0 + w - inset - bw, y0 + inset),
+        }
+        if p.legend_loc == "best":
+            bx, by = min(corners.values(), key=lambda c: self._covered(p, to_px, c, bw, bh))
+        else:
+            bx, by = corners[p.legend_loc]
+        box = np.array([[bx, by], [bx + bw, by], [bx + bw, by + bh], [bx, by + bh], [bx, by]])
+        self.path(self.gc("#cccccc", 0.8, alpha=0.8), box, face=(1, 1, 1, 0.8))
+        for i, it in enumerate(entries):
+            yc = by + bh - pad - (i + 0.5) * row_h
+            if it.kind == "fill":
+                sw = np.array(
+                    [
+                        [bx + pad, yc - 3 * px],
+                        [bx + pad + line_w, yc - 3 * px],
+                        [bx + pad + line_w, yc + 3 * px],
+                        [bx + pad, yc + 3 * px],
+                    ]
+                )
+                self.path(
+                    self.gc(it.color, 0.0, alpha=it.alpha), sw, face=_rgba(it.color, it.alpha)
+                )
+            else:
+                seg = np.array([[bx + pad, yc], [bx + pad + line_w, yc]])
+                if it.ls:
+                    self.path(self.gc(it.color, it.lw, it.ls, it.alpha), seg)
+                if it.marker:
+                    self.markers(it, seg.mean(axis=0, keepdims=True), None)
+            self.text(bx + pad + line_w + gap, yc, it.label, size=size, va="center")
+
+    @staticmethod
+    def _covered(p: Panel, to_px, corner, bw, bh) -> int:
+        """How many (thinned) data points fall in a legend box at ``corner``."""
+        bx, by = corner
+        count = 0
+        for it in p.items:
+            if it.kind != "line":
+                continue
+            x, y = _thin(it.x, p._y(it.y), 200)
+            xy = to_px(x, y)
+            inside = (xy[:, 0] >= bx) & (xy[:, 0] <= bx + bw) & (xy[:, 1] >= by)
+            count += int(np.count_nonzero(inside & (xy[:, 1] <= by + bh)))
+        return count
+
+
+def _rgba(color, alpha: float):
+    from matplotlib.colors import to_rgba
+
+    return to_rgba(color, alpha)
+
+
+def _thin(x: np.ndarray, y: np.ndarray, width_px: float):
+    """(x, y) with at most ~2 samples per pixel column: the min and max of each bin, in
+    order (what a line at that resolution shows anyway). Curves of fewer than ~10 samples
+    per column are returned as they are (Agg simplifies those paths itself)."""
+    n = len(y)
+    bins = max(int(width_px), 1)
+    if n <= 10 * bins:
+        return x, y
+    size = -(-n // bins)
+    rows = -(-n // size)
+    finite = np.isfinite(y)
+    lo = np.full(rows * size, np.inf)
+    hi = np.full(rows * size, -np.inf)
+    lo[:n] = np.where(finite, y, np.inf)
+    hi[:n] = np.where(finite, y, -np.inf)
+    base = np.arange(rows) * size
+    i_lo = np.minimum(base + np.argmin(lo.reshape(rows, size), axis=1), n - 1)
+    i_hi = np.minimum(base + np.argmax(hi.reshape(rows, size), axis=1), n - 1)
+    idx = np.unique(np.concatenate([[0], i_lo, i_hi, [n - 1], np.flatnonzero(~finite)]))
+    return x[idx], y[idx]
