@@ -27,6 +27,7 @@ from quadmj import lqr
 from quadmj import model as qm
 from quadmj.errors import InputError
 from quadmj.params import Params
+from quadmj.riccati_quadrotor import riccati_values_into
 
 __all__ = ["DiscreteModel", "EulerQuadrotor", "LinearModel"]
 
@@ -117,6 +118,150 @@ def _quad_riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
     return lqr._riccati_pass(8, 2, A, B, _DK, _DJ, _BK, _BJ, Q, R, S, q, r, QT, qT, K, sigma, P, p)
 
 
+# The regularized Newton direction in one compiled call (``EulerQuadrotor.direction_into``):
+# a backward loop linearizes each stage (keeping only the 12 + 4 nonzeros of D = A - I and
+# B, not [T, 8, 8] Jacobians), takes the cost's gradients q, r and the co-states; then the
+# Riccati pass on those nonzeros; then a forward loop rolls the law out on the
+# linearization and accumulates dJ. The same arithmetic as ``linearize`` +
+# ``TrackingCost.gradients`` + ``lqr.costates_into`` + ``riccati_into`` + ``forward_into``;
+# the Riccati pass is the generated straight-line one (``quadmj.riccati_gen``).
+_F1, _F2, _F3 = "f8[::1]", "f8[:, ::1]", "f8[:, :, ::1]"
+
+
+@numba.njit(
+    f"i8({_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, f8, "
+    f"{_F3}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F3}, {_F2}, {_F1})",
+    cache=True,
+    nogil=True,
+    error_model="numpy",
+)
+def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv, q, r, P, pp, out):
+    T = U.shape[0]
+    Ac, Bc = np.empty((8, 8)), np.empty((8, 2))
+    S0 = np.zeros((2, 8))
+    lam_n, lam = np.empty(8), np.empty(8)  # lam[t+1], lam[t]
+    qT = np.empty(8)
+    ex, eu = np.empty(8), np.empty(2)
+    for i in range(8):
+        ex[i] = X[T, i] - xr[T, i]
+    for i in range(8):
+        acc = 0.0
+        for j in range(8):
+            acc += QT[i, j] * ex[j]
+        qT[i] = acc
+        lam_n[i] = acc
+    grad2 = 0.0
+    for t in range(T - 1, -1, -1):
+        qm.continuous_jacobians_into(X[t], U[t], p, Ac, Bc)
+        for e in range(12):
+            Dv[t, e] = Ac[_DK[e], _DJ[e]] * dt
+        for e in range(4):
+            Bv[t, e] = Bc[_BK[e], _BJ[e]] * dt
+        # q = Q (x - xr), r = R (u - ur) (Q, R symmetric: rows as columns)
+        for i in range(8):
+            ex[i] = X[t, i] - xr[t, i]
+        for i in range(2):
+            eu[i] = U[t, i] - ur[t, i]
+        for j in range(8):
+            acc = 0.0
+            for i in range(8):
+                acc += ex[i] * Q[i, j]
+            q[t, j] = acc
+        for j in range(2):
+            acc = 0.0
+            for i in range(2):
+                acc += eu[i] * R[i, j]
+            r[t, j] = acc
+        # reduced gradient r + B' lam+ (logged) and co-state lam = q + A' lam+
+        for j in range(2):
+            acc = r[t, j]
+            for e in range(4):
+                if _BJ[e] == j:
+                    acc += Bv[t, e] * lam_n[_BK[e]]
+            grad2 += acc * acc
+        for i in range(8):
+            lam[i] = q[t, i] + lam_n[i]
+        for e in range(12):
+            lam[_DJ[e]] += Dv[t, e] * lam_n[_DK[e]]
+        lam_n, lam = lam, lam_n
+    failed = riccati_values_into(Dv, Bv, Q, R, S0, q, r, QT, qT, K, sigma, P, pp)
+    if failed >= 0:
+        return failed
+    # forward: du = K dx + sigma, dx+ = dx + D dx + B du, from dx = 0; and dJ
+    for i in range(8):
+        dX[0, i] = 0.0
+    s_x, s_u = 0.0, 0.0
+    for t in range(T):
+        for i in range(2):
+            acc = sigma[t, i]
+            for j in range(8):
+                acc += K[t, i, j] * dX[t, j]
+            dU[t, i] = acc
+        for i in range(8):
+            dX[t + 1, i] = dX[t, i]
+        for e in range(12):
+            dX[t + 1, _DK[e]] += Dv[t, e] * dX[t, _DJ[e]]
+        for e in range(4):
+            dX[t + 1, _BK[e]] += Bv[t, e] * dU[t, _BJ[e]]
+        for i in range(8):
+            s_x += q[t, i] * dX[t, i]
+        for i in range(2):
+            s_u += r[t, i] * dU[t, i]
+    s_T = 0.0
+    for i in range(8):
+        s_T += qT[i] * dX[T, i]
+    out[0] = s_x + s_u + s_T
+    out[1] = np.sqrt(grad2)
+    return -1
+
+
+@numba.njit(
+    f"f8({_F2}, {_F2}, {_F3}, {_F2}, f8, {_F1}, f8, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, "
+    f"{_F2}, {_F2})",
+    cache=True,
+    nogil=True,
+)
+def _quad_closed_loop_cost_into(X, U, K, sigma, gamma, p, dt, xr, ur, Q, R, QT, Xn, Un):
+    """``_quad_closed_loop_into`` with the tracking cost J(Xn, Un) of ``quadmj.cost``
+    accumulated on the way (inf if it is not finite)."""
+    T = U.shape[0]
+    for i in range(8):
+        Xn[0, i] = X[0, i]
+    ex, eu = np.empty(8), np.empty(2)
+    Jx, Ju = 0.0, 0.0
+    for t in range(T):
+        for i in range(2):
+            acc = U[t, i] + gamma * sigma[t, i]
+            for j in range(8):
+                acc += K[t, i, j] * (Xn[t, j] - X[t, j])
+            Un[t, i] = acc
+        qm.step_into(Xn[t], Un[t], p, dt, Xn[t + 1])
+        for i in range(8):
+            ex[i] = Xn[t, i] - xr[t, i]
+        for i in range(2):
+            eu[i] = Un[t, i] - ur[t, i]
+        for j in range(8):
+            acc = 0.0
+            for i in range(8):
+                acc += ex[i] * Q[i, j]
+            Jx += acc * ex[j]
+        for j in range(2):
+            acc = 0.0
+            for i in range(2):
+                acc += eu[i] * R[i, j]
+            Ju += acc * eu[j]
+    JT = 0.0
+    for i in range(8):
+        ex[i] = Xn[T, i] - xr[T, i]
+    for i in range(8):
+        acc = 0.0
+        for j in range(8):
+            acc += QT[i, j] * ex[j]
+        JT += ex[i] * acc
+    J = 0.5 * (Jx + Ju + JT)
+    return J if np.isfinite(J) else np.inf
+
+
 class EulerQuadrotor:
     """The report's discrete model x[t+1] = x[t] + dt f(x[t], u[t]) (n = 8, m = 2)."""
 
@@ -139,6 +284,37 @@ class EulerQuadrotor:
         """``lqr.riccati_into`` on this model's linearization (A, B of ``linearize``), with
         n = 8, m = 2 and the structure of ``structure`` built into the compiled code."""
         return _quad_riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p)
+
+    def direction_into(self, X, U, cost, K, sigma, dX, dU, scratch) -> tuple[int, float, float]:
+        """The regularized Newton direction at (X, U) for ``cost`` (a
+        ``quadmj.cost.TrackingCost``) in one compiled pass: writes K [T, 2, 8],
+        sigma [T, 2], dX [T+1, 8], dU [T, 2] (the same as linearize, the cost's gradients,
+        the co-states, ``riccati_into`` and ``lqr.forward_into``) and returns
+        (failed stage or -1, dJ, ||dJ/dU||). ``scratch``: ``direction_scratch(T)``."""
+        out = np.empty(2)
+        failed = _quad_direction_into(
+            _c(X), _c(U), cost.x_ref, cost.u_ref, cost.Q, cost.R, cost.QT, self._p, self.dt,
+            K, sigma, dX, dU, *scratch, out,
+        )  # fmt: skip
+        return int(failed), float(out[0]), float(out[1])
+
+    @staticmethod
+    def direction_scratch(T: int) -> tuple[np.ndarray, ...]:
+        """Buffers of ``direction_into`` for T stages: the nonzeros of D [T, 12] and
+        B [T, 4] per stage, q [T, 8], r [T, 2], the cost-to-go P [T+1, 8, 8], p [T+1, 8]."""
+        return (np.empty((T, 12)), np.empty((T, 4)), np.empty((T, 8)), np.empty((T, 2)),
+                np.empty((T + 1, 8, 8)), np.empty((T + 1, 8)))  # fmt: skip
+
+    def closed_loop_cost(self, X, U, K, sigma, gamma: float, cost):
+        """``closed_loop`` and the tracking cost J of its trajectory (inf if not finite)
+        in one compiled pass: (X+, U+, J)."""
+        X, U = _c(X), _c(U)
+        Xn, Un = np.empty_like(X), np.empty_like(U)
+        J = _quad_closed_loop_cost_into(
+            X, U, _c(K), _c(sigma), float(gamma), self._p, self.dt, cost.x_ref, cost.u_ref,
+            cost.Q, cost.R, cost.QT, Xn, Un,
+        )  # fmt: skip
+        return Xn, Un, float(J)
 
     def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
         X = np.empty((len(U) + 1, self.nx))

@@ -93,12 +93,14 @@ _RICCATI_SIG = (
 
 
 @numba.njit(inline="always")
-def _riccati_pass(n, m, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p):
-    # The body of ``riccati_into``, inlined into each caller: with n and m constants
-    # (``riccati_into_8x2``) the compiler unrolls the small loops (2x faster).
-    T = B.shape[0]
+def riccati_pass_values(n, m, Dv, Bv, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p):
+    """The backward pass of ``riccati_into`` on A = I + D and B given by their nonzeros per
+    stage, D[t, dk[e], dj[e]] = Dv[t, e] and B[t, bk[e], bj[e]] = Bv[t, e] (Dv: [T, nd],
+    Bv: [T, nb]); inlined into each compiled caller. With n, m and the structure
+    compile-time constants (tuples) the compiler unrolls every small loop (2x faster).
+    Returns -1, or the stage where H was not positive definite."""
+    T = Bv.shape[0]
     nd, nb = len(dk), len(bk)  # arrays, or tuples that the compiler knows (constants)
-    dv = np.empty(nd)
     PA = np.empty((n, n))
     PB = np.empty((n, m))
     H = np.empty((m, m))
@@ -112,13 +114,10 @@ def _riccati_pass(n, m, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P
             P[T, i, j] = QT[i, j]
         p[T, i] = qT[i]
     for t in range(T - 1, -1, -1):
-        At, Bt, Pn, pn = A[t], B[t], P[t + 1], p[t + 1]
+        Pn, pn, dv = P[t + 1], p[t + 1], Dv[t]
         Qt = Q[t if Q.shape[0] > 1 else 0]
         Rt = R[t if R.shape[0] > 1 else 0]
         St = S[t if S.shape[0] > 1 else 0]
-        for e in range(nd):
-            k, j = dk[e], dj[e]
-            dv[e] = At[k, j] - 1.0 if k == j else At[k, j]
         # PA = P+ A = P+ + P+ D, PB = P+ B
         for i in range(n):
             for j in range(n):
@@ -131,7 +130,7 @@ def _riccati_pass(n, m, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P
                 PA[i, j] += Pn[k, i] * v  # P+ symmetric: row access
         for e in range(nb):
             k, j = bk[e], bj[e]
-            v = Bt[k, j]
+            v = Bv[t, e]
             for i in range(n):
                 PB[i, j] += Pn[k, i] * v
         # H = R + B' P+ B, G = S + B' P+ A, h = r + B' p+
@@ -143,7 +142,7 @@ def _riccati_pass(n, m, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P
             h[i] = r[t, i]
         for e in range(nb):
             k, i = bk[e], bj[e]
-            v = Bt[k, i]
+            v = Bv[t, e]
             for j in range(m):
                 H[i, j] += v * PB[k, j]
             for j in range(n):
@@ -204,6 +203,21 @@ def _riccati_pass(n, m, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P
             for j in range(i + 1, n):
                 Pt[j, i] = Pt[i, j]
     return -1
+
+
+@numba.njit(inline="always")
+def _riccati_pass(n, m, A, B, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p):
+    # ``riccati_pass_values`` on the nonzeros of A - I and B, taken out first.
+    T, nd, nb = B.shape[0], len(dk), len(bk)
+    Dv = np.empty((T, nd))
+    Bv = np.empty((T, nb))
+    for t in range(T):
+        for e in range(nd):
+            k, j = dk[e], dj[e]
+            Dv[t, e] = A[t, k, j] - 1.0 if k == j else A[t, k, j]
+        for e in range(nb):
+            Bv[t, e] = B[t, bk[e], bj[e]]
+    return riccati_pass_values(n, m, Dv, Bv, dk, dj, bk, bj, Q, R, S, q, r, QT, qT, K, sigma, P, p)
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")

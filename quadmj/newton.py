@@ -248,7 +248,7 @@ def solve(
     log: list[IterationLog] = []
     # (k, X, U, K, sigma, J, dJ, gamma) of the first and newest steps, for Armijo plots
     steps: list[tuple] = []
-    ws = _Workspace(TT - 1, n, m, cost)
+    ws = _Workspace(TT - 1, n, m, cost, model)
 
     def finish(status: Status, message: str, iterations: int, gains) -> NewtonResult:
         elapsed = time.perf_counter() - t_start  # the Armijo plots' samples are not timed
@@ -326,7 +326,9 @@ def solve(
 class _Workspace:
     """Buffers reused across iterations (T stages, n states, m inputs)."""
 
-    def __init__(self, T: int, n: int, m: int, cost: TrackingCost) -> None:
+    def __init__(self, T: int, n: int, m: int, cost: TrackingCost, model=None) -> None:
+        scratch = getattr(model, "direction_scratch", None)
+        self.scratch = scratch(T) if scratch is not None else None
         self.K = np.empty((T, m, n))
         self.sigma = np.empty((T, m))
         self.P = np.empty((T + 1, n, n))
@@ -360,8 +362,15 @@ class Direction:
 def descent_direction(
     model: DiscreteModel, cost: TrackingCost, X, U, *, method: str, workspace: _Workspace
 ) -> Direction:
-    """Steps 1-4 of the module docstring: linearize, co-states, the Riccati pass, dJ."""
+    """Steps 1-4 of the module docstring: linearize, co-states, the Riccati pass, dJ.
+    (A model with ``direction_into``, e.g. ``EulerQuadrotor``, does the regularized
+    method's steps in one compiled pass.)"""
     ws = workspace
+    if method == "regularized" and ws.scratch is not None:
+        failed, dJ, grad_norm = model.direction_into(
+            X, U, cost, ws.K, ws.sigma, ws.dX, ws.dU, ws.scratch
+        )
+        return _direction(ws, failed, dJ, grad_norm, 0.0)
     A, B = (np.ascontiguousarray(a, dtype=np.float64) for a in model.linearize(X, U))
     st = model.structure or lqr.Structure.of(A, B)
     q, r, qT = cost.gradients(X, U)
@@ -389,13 +398,21 @@ def descent_direction(
         while tau > 0.0 and riccati(ws.Q1 + tau * Hxx, ws.R1 + tau * Huu, tau * Hux) >= 0:
             tau = 0.0 if tau < 1.0 / 64 else 0.5 * tau
     failed = -1 if tau > 0.0 else riccati(ws.Q1, ws.R1, ws.S1)
+    dJ = np.nan
+    if failed < 0:
+        lqr.forward_into(A, B, *st, ws.K, ws.sigma, ws.zero_dx, ws.dX, ws.dU)
+        dJ = float(np.sum(q * ws.dX[:-1]) + np.sum(r * ws.dU) + qT @ ws.dX[-1])
+    return _direction(ws, failed, dJ, grad_norm, tau)
+
+
+def _direction(ws: _Workspace, failed: int, dJ: float, grad_norm: float, tau: float):
+    """The ``Direction`` in the workspace's buffers, with the one failure exit: a Riccati
+    pass that stopped at stage ``failed`` (>= 0), or a non-finite result."""
     if failed >= 0:
         return Direction(
             ws.K, ws.sigma, ws.dX, ws.dU, np.nan, np.nan, grad_norm, tau,
             f"Riccati pass failed at stage {failed} (H not positive definite)",
         )  # fmt: skip
-    lqr.forward_into(A, B, *st, ws.K, ws.sigma, ws.zero_dx, ws.dX, ws.dU)
-    dJ = float(np.sum(q * ws.dX[:-1]) + np.sum(r * ws.dU) + qT @ ws.dX[-1])
     failure = "" if np.isfinite(dJ) and np.all(np.isfinite(ws.K)) else "non-finite direction"
     return Direction(
         ws.K, ws.sigma, ws.dX, ws.dU, dJ, float(np.linalg.norm(ws.dU)), grad_norm, tau, failure
@@ -420,9 +437,13 @@ def armijo_search(
     """Step 5: backtrack gamma = gamma0 beta^i on the closed-loop update until
     J(gamma) <= J + c gamma dJ with J(gamma) finite (a non-finite cost is no decrease)."""
     gamma, trials = opts.gamma0, []
+    fused = getattr(model, "closed_loop_cost", None)  # the update and J in one pass
     for _ in range(opts.max_trials):
-        Xn, Un = model.closed_loop(X, U, d.K, d.sigma, gamma)
-        Jn = cost.value(Xn, Un)
+        if fused is not None:
+            Xn, Un, Jn = fused(X, U, d.K, d.sigma, gamma, cost)
+        else:
+            Xn, Un = model.closed_loop(X, U, d.K, d.sigma, gamma)
+            Jn = cost.value(Xn, Un)
         trials.append((gamma, Jn))
         if np.isfinite(Jn) and Jn <= J + opts.armijo_c * gamma * d.dJ:
             return ArmijoStep(gamma, Xn, Un, Jn, tuple(trials))
