@@ -105,6 +105,7 @@ _DK = (0, 1, 2, 3, 4, 4, 4, 5, 5, 5, 6, 6)
 _DJ = (4, 5, 6, 7, 2, 3, 6, 2, 3, 6, 2, 3)
 _BK = (4, 5, 6, 7)
 _BJ = (0, 0, 0, 1)
+assert all(k != j for k, j in zip(_DK, _DJ))  # D's nonzeros are A's off-diagonal entries
 
 
 @numba.njit(
@@ -130,12 +131,12 @@ _F1, _F2, _F3 = "f8[::1]", "f8[:, ::1]", "f8[:, :, ::1]"
 
 @numba.njit(
     f"i8({_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, f8, "
-    f"{_F3}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F3}, {_F2}, {_F1})",
+    f"{_F3}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1})",
     cache=True,
     nogil=True,
     error_model="numpy",
 )
-def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv, q, r, P, pp, out):
+def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv, q, r, out):
     T = U.shape[0]
     Ac, Bc = np.empty((8, 8)), np.empty((8, 2))
     S0 = np.zeros((2, 8))
@@ -184,7 +185,8 @@ def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv
         for e in range(12):
             lam[_DJ[e]] += Dv[t, e] * lam_n[_DK[e]]
         lam_n, lam = lam, lam_n
-    failed = riccati_values_into(Dv, Bv, Q, R, S0, q, r, QT, qT, K, sigma, P, pp)
+    no_P, no_p = np.empty((0, 8, 8)), np.empty((0, 8))  # the law only
+    failed = riccati_values_into(Dv, Bv, Q, R, S0, q, r, QT, qT, K, sigma, no_P, no_p)
     if failed >= 0:
         return failed
     # forward: du = K dx + sigma, dx+ = dx + D dx + B du, from dx = 0; and dJ
@@ -282,7 +284,12 @@ class EulerQuadrotor:
     @staticmethod
     def riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p) -> int:
         """``lqr.riccati_into`` on this model's linearization (A, B of ``linearize``), with
-        n = 8, m = 2 and the structure of ``structure`` built into the compiled code."""
+        n = 8, m = 2 and the structure of ``structure`` built into the compiled code (the
+        generated straight-line pass, ``quadmj.riccati_gen``, for constant Q, R, S)."""
+        if Q.shape[0] == R.shape[0] == S.shape[0] == 1:
+            Dv = np.ascontiguousarray(A[:, _DK, _DJ])  # the nonzeros of A - I (off-diagonal)
+            Bv = np.ascontiguousarray(B[:, _BK, _BJ])
+            return riccati_values_into(Dv, Bv, Q[0], R[0], S[0], q, r, QT, qT, K, sigma, P, p)
         return _quad_riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p)
 
     def direction_into(self, X, U, cost, K, sigma, dX, dU, scratch) -> tuple[int, float, float]:
@@ -301,9 +308,8 @@ class EulerQuadrotor:
     @staticmethod
     def direction_scratch(T: int) -> tuple[np.ndarray, ...]:
         """Buffers of ``direction_into`` for T stages: the nonzeros of D [T, 12] and
-        B [T, 4] per stage, q [T, 8], r [T, 2], the cost-to-go P [T+1, 8, 8], p [T+1, 8]."""
-        return (np.empty((T, 12)), np.empty((T, 4)), np.empty((T, 8)), np.empty((T, 2)),
-                np.empty((T + 1, 8, 8)), np.empty((T + 1, 8)))  # fmt: skip
+        B [T, 4] per stage, q [T, 8], r [T, 2]."""
+        return np.empty((T, 12)), np.empty((T, 4)), np.empty((T, 8)), np.empty((T, 2))
 
     def closed_loop_cost(self, X, U, K, sigma, gamma: float, cost):
         """``closed_loop`` and the tracking cost J of its trajectory (inf if not finite)

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import threading
 import time
 from collections.abc import Callable
 
@@ -248,7 +249,7 @@ def solve(
     log: list[IterationLog] = []
     # (k, X, U, K, sigma, J, dJ, gamma) of the first and newest steps, for Armijo plots
     steps: list[tuple] = []
-    ws = _Workspace(TT - 1, n, m, cost, model)
+    ws = _workspace(TT - 1, n, m, cost, model)
 
     def finish(status: Status, message: str, iterations: int, gains) -> NewtonResult:
         elapsed = time.perf_counter() - t_start  # the Armijo plots' samples are not timed
@@ -324,10 +325,13 @@ def solve(
 
 
 class _Workspace:
-    """Buffers reused across iterations (T stages, n states, m inputs)."""
+    """Buffers reused across iterations (T stages, n states, m inputs) and, through
+    ``_workspace``, across the solves of one thread (fresh buffers of ~1 MB cost ~500
+    page faults per solve, as much time as an iteration)."""
 
     def __init__(self, T: int, n: int, m: int, cost: TrackingCost, model=None) -> None:
         scratch = getattr(model, "direction_scratch", None)
+        self.key = (T, n, m, type(model))
         self.scratch = scratch(T) if scratch is not None else None
         self.K = np.empty((T, m, n))
         self.sigma = np.empty((T, m))
@@ -338,6 +342,18 @@ class _Workspace:
         self.dU = np.empty((T, m))
         self.zero_dx = np.zeros(n)
         self.Q1, self.R1, self.S1 = cost.Q[None], cost.R[None], np.zeros((1, m, n))
+
+
+_CACHE = threading.local()
+
+
+def _workspace(T: int, n: int, m: int, cost: TrackingCost, model) -> _Workspace:
+    """This thread's workspace for the shape (the last one kept), with ``cost``'s weights."""
+    ws = getattr(_CACHE, "ws", None)
+    if ws is None or ws.key != (T, n, m, type(model)):
+        ws = _CACHE.ws = _Workspace(T, n, m, cost, model)
+    ws.Q1, ws.R1 = cost.Q[None], cost.R[None]
+    return ws
 
 
 @dataclasses.dataclass(frozen=True)

@@ -28,7 +28,9 @@ def generate(
     of ``riccati_pass_values`` for A = I + D, B with D[t, dk[e], dj[e]] = Dv[t, e] and
     B[t, bk[e], bj[e]] = Bv[t, e], constant Q [n, n] (upper triangle read), R [m, m],
     S [m, n]; q [T, n], r [T, m], QT [n, n], qT [n]; writes K [T, m, n], sigma [T, m],
-    P [T+1, n, n], p [T+1, n]. Returns -1, or the stage where H is not positive definite."""
+    P [T+1, n, n], p [T+1, n], unless P has no rows (P [0, n, n], p [0, n]: solvers that
+    need only the law save writing them). Returns -1, or the stage where H is not positive
+    definite."""
     nd, nb = len(dk), len(bk)
     lines: list[str] = []
     out = lines.append
@@ -38,6 +40,7 @@ def generate(
 
     out(f"def {name}(Dv, Bv, Q, R, S, q, r, QT, qT, K, sigma, P, p):")
     out("    T = Dv.shape[0]")
+    out("    store = P.shape[0] > 0")
     for i in range(n):
         for j in range(i, n):
             out(f"    Q{i}_{j} = Q[{i}, {j}]")
@@ -46,10 +49,11 @@ def generate(
             out(f"    R{i}_{j} = R[{i}, {j}]")
         for j in range(n):
             out(f"    S{i}_{j} = S[{i}, {j}]")
+    out("    if store:")
     for i in range(n):
         for j in range(n):
-            out(f"    P[T, {i}, {j}] = QT[{i}, {j}]")
-        out(f"    p[T, {i}] = qT[{i}]")
+            out(f"        P[T, {i}, {j}] = QT[{i}, {j}]")
+        out(f"        p[T, {i}] = qT[{i}]")
     for i in range(n):
         for j in range(i, n):
             out(f"    {P(i, j)} = QT[{i}, {j}]")
@@ -152,11 +156,14 @@ def generate(
     for i in range(n):
         for j in range(i, n):
             out(f"{ind}{P(i, j)} = N{i}_{j}")
-            out(f"{ind}P[t, {i}, {j}] = N{i}_{j}")
-            if j != i:
-                out(f"{ind}P[t, {j}, {i}] = N{i}_{j}")
         out(f"{ind}p{i} = M{i}")
-        out(f"{ind}p[t, {i}] = M{i}")
+    out(f"{ind}if store:")
+    for i in range(n):
+        for j in range(i, n):
+            out(f"{ind}    P[t, {i}, {j}] = N{i}_{j}")
+            if j != i:
+                out(f"{ind}    P[t, {j}, {i}] = N{i}_{j}")
+        out(f"{ind}    p[t, {i}] = M{i}")
     out("    return -1")
     return "\n".join(lines) + "\n"
 
@@ -174,15 +181,8 @@ import numba
 import numpy as np
 
 _F2, _F3 = "f8[:, ::1]", "f8[:, :, ::1]"
+_ARGS = f"{_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, f8[::1], {_F3}, {_F2}"
 
-
-@numba.njit(
-    f"i8({_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, f8[::1], {_F3}, {_F2}, "
-    f"{_F3}, {_F2})",
-    cache=True,
-    nogil=True,
-    error_model="numpy",
-)
 '''
 
 
@@ -191,7 +191,11 @@ def quadrotor_source() -> str:
     from quadmj.model import JACOBIAN_NONZEROS
 
     (dk, dj), (bk, bj) = (tuple(zip(*pairs)) for pairs in JACOBIAN_NONZEROS)
-    return _HEADER + generate("riccati_values_into", 8, 2, dk, dj, bk, bj)
+    return (
+        _HEADER
+        + '@numba.njit(f"i8({_ARGS}, {_F3}, {_F2})", cache=True, nogil=True, error_model="numpy")\n'
+        + generate("riccati_values_into", 8, 2, dk, dj, bk, bj)
+    )
 
 
 def main() -> None:  # pragma: no cover - a maintenance command
