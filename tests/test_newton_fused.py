@@ -127,17 +127,17 @@ def task2():
     return task, task.problem()
 
 
+def _first_direction(p, *, fused: bool):
+    """The initial rollout X and the direction there (fused kernels or separate steps)."""
+    X = p.model.rollout(p.x0, p.U0)
+    ws = _Workspace(len(p.U0), 8, 2, p.cost, p.model if fused else None)
+    return X, descent_direction(p.model, p.cost, X, p.U0, method="regularized", workspace=ws)
+
+
 def test_fused_direction_equals_the_separate_steps(task2):
     _, p = task2
-    model, cost = p.model, p.cost
-    X = model.rollout(p.x0, p.U0)
-    T = len(p.U0)
-    fused = descent_direction(
-        model, cost, X, p.U0, method="regularized", workspace=_Workspace(T, 8, 2, cost, model)
-    )
-    plain = descent_direction(
-        model, cost, X, p.U0, method="regularized", workspace=_Workspace(T, 8, 2, cost)
-    )
+    _, fused = _first_direction(p, fused=True)
+    _, plain = _first_direction(p, fused=False)
     assert not fused.failure and not plain.failure
     for name in ("K", "sigma", "dX", "dU"):
         assert _rel(getattr(fused, name), getattr(plain, name)) < 1e-12, name
@@ -150,11 +150,7 @@ def test_fused_direction_equals_the_separate_steps(task2):
 def test_fused_armijo_update_equals_closed_loop_and_cost(task2):
     task, p = task2
     model, cost = p.model, p.cost
-    X = model.rollout(p.x0, p.U0)
-    T = len(p.U0)
-    d = descent_direction(
-        model, cost, X, p.U0, method="regularized", workspace=_Workspace(T, 8, 2, cost)
-    )
+    X, d = _first_direction(p, fused=False)
     for gamma in (1.0, 0.3, 0.0):
         Xf, Uf, Jf = model.closed_loop_cost(X, p.U0, d.K, d.sigma, gamma, cost)
         Xs, Us = model.closed_loop(X, p.U0, d.K, d.sigma, gamma)
