@@ -1,7 +1,9 @@
 """Benchmark of trajectory generation (the regularized Newton method).
 
-  python benchmarks/bench_newton.py            # all tables (about a minute)
-  python benchmarks/bench_newton.py --quick    # fewer repeats, no 10^5 horizon
+  python benchmarks/bench_newton.py                 # all tables (about a minute)
+  python benchmarks/bench_newton.py --quick         # fewer repeats, no 10^5 horizon
+  python benchmarks/bench_newton.py --only casadi   # one table (tasks, riccati, casadi,
+                                                    # cold, horizon)
 
 The machine may be shared: every figure is a median of repeats, and the tables that
 compare two things interleave them.
@@ -33,6 +35,7 @@ import time
 import numpy as np
 
 from quadmj import lqr
+from quadmj.discrete import _quad_riccati_into
 from quadmj.newton import solve
 from quadmj.tasks import get_task
 
@@ -99,8 +102,15 @@ def riccati_table(repeats: int) -> None:
     def own(A, B, dk, dj, bk, bj, *rest):  # the structure is compiled into it
         return model.riccati_into(A, B, *rest)
 
+    def loop(A, B, dk, dj, bk, bj, *rest):  # the loop form with the structure as constants
+        return _quad_riccati_into(A, B, *rest)
+
     kernels = {
-        "the quadrotor's own (structure as constants; quadmj default)": (own, model.structure),
+        "the quadrotor's own (generated straight-line code; quadmj default)": (
+            own,
+            model.structure,
+        ),
+        "the quadrotor's loop form (structure as constants)": (loop, model.structure),
         "8x2 on index arrays (skips the zeros of A - I and B)": (
             lqr.riccati_into_8x2,
             model.structure,
@@ -207,8 +217,15 @@ def casadi_table(repeats: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only", choices=TABLES, help="run one table")
     args = ap.parse_args()
     repeats = 5 if args.quick else 20
+    tables = [args.only] if args.only else list(TABLES)
+    for name in tables:
+        TABLES[name](args, repeats)
+
+
+def tasks_table(args, repeats: int) -> None:
 
     print("## Newton per task (warm = median of", repeats, "solves in one process)\n")
     print(
@@ -232,12 +249,19 @@ def main() -> None:
                 f"{cpu * 1e3:.1f} | {t / max(len(res.log), 1) * 1e3:.2f} | {fresh_txt} |"
             )
 
+
+def riccati_section(args, repeats: int) -> None:
     print("\n## One Riccati pass (task 2, median of", 4 * repeats, "interleaved)\n")
     riccati_table(4 * repeats)
 
-    print("\n## CasADi + IPOPT in the same process (median of", 3 if args.quick else 5, ")\n")
-    casadi_table(3 if args.quick else 5)
 
+def casadi_section(args, repeats: int) -> None:
+    n = 3 if args.quick else 9
+    print("\n## CasADi + IPOPT in the same process (median of", n, "interleaved)\n")
+    casadi_table(n)
+
+
+def cold_section(args, repeats: int) -> None:
     print("\n## First call with an empty numba cache (compiles every kernel)\n")
     with tempfile.TemporaryDirectory() as cache:
         cold = fresh_process("2", cache_dir=cache)
@@ -246,6 +270,8 @@ def main() -> None:
         f"(process {cold['process_s']:.2f} s)"
     )
 
+
+def horizon_section(args, repeats: int) -> None:
     print("\n## Horizon scaling (task 2 weights, dt = 0.01 s; the horizon is lengthened)\n")
     print(
         "| steps | iterations | solve [ms] | per iteration [ms] | per iteration per step [us] "
@@ -262,6 +288,14 @@ def main() -> None:
             f"{t / n_dir / TT * 1e6:.2f} | {cpu / n_dir / TT * 1e6:.2f} |"
         )
 
+
+TABLES = {
+    "tasks": tasks_table,
+    "riccati": riccati_section,
+    "casadi": casadi_section,
+    "cold": cold_section,
+    "horizon": horizon_section,
+}
 
 if __name__ == "__main__":
     main()
