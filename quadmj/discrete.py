@@ -192,13 +192,15 @@ def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv
     # forward: du = K dx + sigma, dx+ = dx + D dx + B du, from dx = 0; and dJ
     for i in range(8):
         dX[0, i] = 0.0
-    s_x, s_u = 0.0, 0.0
+    s_x, s_u, du2, k_finite = 0.0, 0.0, 0.0, True
     for t in range(T):
         for i in range(2):
             acc = sigma[t, i]
             for j in range(8):
                 acc += K[t, i, j] * dX[t, j]
+                k_finite &= np.isfinite(K[t, i, j])
             dU[t, i] = acc
+            du2 += acc * acc
         for i in range(8):
             dX[t + 1, i] = dX[t, i]
         for e in range(12):
@@ -214,6 +216,8 @@ def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv
         s_T += qT[i] * dX[T, i]
     out[0] = s_x + s_u + s_T
     out[1] = np.sqrt(grad2)
+    out[2] = np.sqrt(du2)
+    out[3] = 1.0 if k_finite else 0.0
     return -1
 
 
@@ -292,18 +296,19 @@ class EulerQuadrotor:
             return riccati_values_into(Dv, Bv, Q[0], R[0], S[0], q, r, QT, qT, K, sigma, P, p)
         return _quad_riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p)
 
-    def direction_into(self, X, U, cost, K, sigma, dX, dU, scratch) -> tuple[int, float, float]:
+    def direction_into(self, X, U, cost, K, sigma, dX, dU, scratch):
         """The regularized Newton direction at (X, U) for ``cost`` (a
         ``quadmj.cost.TrackingCost``) in one compiled pass: writes K [T, 2, 8],
         sigma [T, 2], dX [T+1, 8], dU [T, 2] (the same as linearize, the cost's gradients,
         the co-states, ``riccati_into`` and ``lqr.forward_into``) and returns
-        (failed stage or -1, dJ, ||dJ/dU||). ``scratch``: ``direction_scratch(T)``."""
-        out = np.empty(2)
+        (failed stage or -1, dJ, ||dJ/dU||, ||dU||, whether K is finite); ``scratch``:
+        ``direction_scratch(T)``."""
+        out = np.zeros(4)
         failed = _quad_direction_into(
             _c(X), _c(U), cost.x_ref, cost.u_ref, cost.Q, cost.R, cost.QT, self._p, self.dt,
             K, sigma, dX, dU, *scratch, out,
         )  # fmt: skip
-        return int(failed), float(out[0]), float(out[1])
+        return int(failed), float(out[0]), float(out[1]), float(out[2]), bool(out[3])
 
     @staticmethod
     def direction_scratch(T: int) -> tuple[np.ndarray, ...]:

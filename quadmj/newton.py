@@ -383,10 +383,10 @@ def descent_direction(
     method's steps in one compiled pass.)"""
     ws = workspace
     if method == "regularized" and ws.scratch is not None:
-        failed, dJ, grad_norm = model.direction_into(
+        failed, dJ, grad_norm, du_norm, finite = model.direction_into(
             X, U, cost, ws.K, ws.sigma, ws.dX, ws.dU, ws.scratch
         )
-        return _direction(ws, failed, dJ, grad_norm, 0.0)
+        return _direction(ws, failed, dJ, grad_norm, 0.0, du_norm=du_norm, gains_finite=finite)
     A, B = (np.ascontiguousarray(a, dtype=np.float64) for a in model.linearize(X, U))
     st = model.structure or lqr.Structure.of(A, B)
     q, r, qT = cost.gradients(X, U)
@@ -421,18 +421,24 @@ def descent_direction(
     return _direction(ws, failed, dJ, grad_norm, tau)
 
 
-def _direction(ws: _Workspace, failed: int, dJ: float, grad_norm: float, tau: float):
+def _direction(
+    ws: _Workspace, failed: int, dJ: float, grad_norm: float, tau: float, *,
+    du_norm: float | None = None, gains_finite: bool | None = None,
+) -> Direction:  # fmt: skip
     """The ``Direction`` in the workspace's buffers, with the one failure exit: a Riccati
-    pass that stopped at stage ``failed`` (>= 0), or a non-finite result."""
+    pass that stopped at stage ``failed`` (>= 0), or a non-finite result. ``du_norm`` and
+    ``gains_finite`` (computed here unless given): ||dU|| and whether K is finite."""
     if failed >= 0:
         return Direction(
             ws.K, ws.sigma, ws.dX, ws.dU, np.nan, np.nan, grad_norm, tau,
             f"Riccati pass failed at stage {failed} (H not positive definite)",
         )  # fmt: skip
-    failure = "" if np.isfinite(dJ) and np.all(np.isfinite(ws.K)) else "non-finite direction"
-    return Direction(
-        ws.K, ws.sigma, ws.dX, ws.dU, dJ, float(np.linalg.norm(ws.dU)), grad_norm, tau, failure
-    )
+    if gains_finite is None:
+        gains_finite = bool(np.all(np.isfinite(ws.K)))
+    if du_norm is None:
+        du_norm = float(np.linalg.norm(ws.dU))
+    failure = "" if np.isfinite(dJ) and gains_finite else "non-finite direction"
+    return Direction(ws.K, ws.sigma, ws.dX, ws.dU, dJ, du_norm, grad_norm, tau, failure)
 
 
 @dataclasses.dataclass(frozen=True)
