@@ -14,7 +14,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-__all__ = ["main"]
+__all__ = ["entry", "main"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -1333,11 +1333,43 @@ def _positive_int(text: str) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI with ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
+    return _run(argv)[1]
+
+
+#: Commands that start no process or thread and hold nothing open when they return: the
+#: console script ends them without Python's teardown of the ~2000 modules they import
+#: (numba's LLVM, matplotlib), which takes ~0.2 s after the work is done.
+_QUICK_EXIT = frozenset({"optimize", "check-model"})
+
+
+def entry() -> None:
+    """The ``quadmj`` console script: ``main``, then the exit. Every file a command writes
+    is complete (atomically in place) and its output flushed before it returns; a command
+    of ``_QUICK_EXIT`` then leaves through ``os._exit``."""
+    command, code = _run(None)
+    if command in _QUICK_EXIT:
+        import logging
+
+        logging.shutdown()
+        with contextlib.suppress(BrokenPipeError, ValueError):
+            sys.stdout.flush()
+        with contextlib.suppress(BrokenPipeError, ValueError):
+            sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
+def _run(argv: Sequence[str] | None) -> tuple[str | None, int]:
+    """(the command that ran, or None for --help and usage errors; its exit code)."""
     parser = _build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version and usage errors
-        return int(exc.code or 0)
+        return None, int(exc.code or 0)
+    return args.command, _dispatch(args)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     if args.command in ("track", "render"):
         # MuJoCo fixes its OpenGL backend at import: choose it first (egl when headless).
         from quadmj.render import select_gl_backend
@@ -1359,4 +1391,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

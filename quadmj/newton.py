@@ -459,13 +459,8 @@ def armijo_search(
     """Step 5: backtrack gamma = gamma0 beta^i on the closed-loop update until
     J(gamma) <= J + c gamma dJ with J(gamma) finite (a non-finite cost is no decrease)."""
     gamma, trials = opts.gamma0, []
-    fused = getattr(model, "closed_loop_cost", None)  # the update and J in one pass
     for _ in range(opts.max_trials):
-        if fused is not None:
-            Xn, Un, Jn = fused(X, U, d.K, d.sigma, gamma, cost)
-        else:
-            Xn, Un = model.closed_loop(X, U, d.K, d.sigma, gamma)
-            Jn = cost.value(Xn, Un)
+        Xn, Un, Jn = _update(model, cost, X, U, d.K, d.sigma, gamma)
         trials.append((gamma, Jn))
         if np.isfinite(Jn) and Jn <= J + opts.armijo_c * gamma * d.dJ:
             return ArmijoStep(gamma, Xn, Un, Jn, tuple(trials))
@@ -473,10 +468,20 @@ def armijo_search(
     return ArmijoStep(0.0, None, None, np.inf, tuple(trials))
 
 
+def _update(model, cost, X, U, K, sigma, gamma: float):
+    """The closed-loop update at step size gamma and its cost: (X+, U+, J(X+, U+)), in one
+    compiled pass when the model has ``closed_loop_cost``."""
+    fused = getattr(model, "closed_loop_cost", None)
+    if fused is not None:
+        return fused(X, U, K, sigma, gamma, cost)
+    Xn, Un = model.closed_loop(X, U, K, sigma, gamma)
+    return Xn, Un, cost.value(Xn, Un)
+
+
 def _armijo_profile(model, cost, step, opts: NewtonOptions) -> ArmijoProfile:
     k, X, U, K, sigma, J, dJ, accepted = step
     gammas = np.linspace(0.0, opts.gamma0, opts.armijo_samples)
-    costs = np.array([cost.value(*model.closed_loop(X, U, K, sigma, g)) for g in gammas])
+    costs = np.array([_update(model, cost, X, U, K, sigma, g)[2] for g in gammas])
     return ArmijoProfile(k, J, dJ, opts.armijo_c, gammas, costs, accepted)
 
 

@@ -34,6 +34,32 @@ def test_optimize_writes_documented_files(tmp_path, capsys):
     assert not list(out.glob(".*partial*"))  # no temporary files left behind
 
 
+@pytest.mark.parametrize(("extra", "code"), [([], 0), (["--set", "newton.max_iterations=0"], 1)])
+def test_console_script_quick_exit_keeps_files_output_and_exit_code(tmp_path, extra, code):
+    """The console script leaves optimize through os._exit: every file complete, the JSON
+    on a pipe whole, the exit code kept."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    argv = ["optimize", "--task", "2", "--duration", "3", "--out", str(out), "--json", *extra]
+    proc = subprocess.run(
+        [sys.executable, "-c", "from quadmj.cli import entry; entry()", *argv],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == code, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert json.loads((out / "summary.json").read_text())["cost"] == summary["cost"]
+    with np.load(out / "trajectory.npz") as z:
+        assert z["x"].shape == (300, 8)
+    pngs = sorted(out.glob("*.png"))
+    assert {"trajectory.png", "convergence.png"} <= {p.name for p in pngs}
+    for png in pngs:
+        assert png.read_bytes().endswith(b"IEND\xaeB`\x82")  # complete
+    assert not list(out.glob(".*partial*"))
+
+
 def test_optimize_json_and_exit_code_1_when_not_converged(tmp_path, capsys):
     args = [
         "optimize",
