@@ -245,8 +245,11 @@ def plot_convergence(path, log: Sequence, *, final_cost: float) -> pathlib.Path:
     left, right = chart.grid(
         1, 2, left=0.07, right=0.985, bottom=0.12, top=0.92, wspace=0.2, sharex=False
     )
-    for p, title in ((left, "Descent direction"), (right, "Cost")):
-        p.ylog, p.integer_x, p.title, p.xlabel = True, True, title, "iteration"
+    for p, title, ylabel in (
+        (left, "Descent direction", "‖Δu‖ [N], −∇J·Δu"),
+        (right, "Cost", "J, J − J*"),
+    ):
+        p.ylog, p.integer_x, p.title, p.xlabel, p.ylabel = True, True, title, "iteration", ylabel
     du = [max(it.du_norm, 1e-300) for it in log]
     left.line(k, du, color=_COLORS["opt"], marker="o", label="‖Δu‖")
     left.line(
