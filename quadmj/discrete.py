@@ -74,7 +74,7 @@ def _quad_closed_loop_into(X, U, K, sigma, gamma, p, dt, Xn, Un):
             for j in range(n):
                 acc += K[t, i, j] * (Xn[t, j] - X[t, j])
             Un[t, i] = acc
-        qm.step_into(Xn[t], Un[t], p, dt, Xn[t + 1])
+        qm.put_row(Xn, t + 1, qm.step_row(Xn, t, Un, t, p, dt))
 
 
 @_jit
@@ -138,7 +138,6 @@ _F1, _F2, _F3 = "f8[::1]", "f8[:, ::1]", "f8[:, :, ::1]"
 )
 def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv, q, r, out):
     T = U.shape[0]
-    Ac, Bc = np.empty((8, 8)), np.empty((8, 2))
     S0 = np.zeros((2, 8))
     lam_n, lam = np.empty(8), np.empty(8)  # lam[t+1], lam[t]
     qT = np.empty(8)
@@ -153,11 +152,14 @@ def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv
         lam_n[i] = acc
     grad2 = 0.0
     for t in range(T - 1, -1, -1):
-        qm.continuous_jacobians_into(X[t], U[t], p, Ac, Bc)
+        dv, bv = qm.jacobian_values(
+            X[t, 0], X[t, 1], X[t, 2], X[t, 3], X[t, 4], X[t, 5], X[t, 6], X[t, 7],
+            U[t, 0], U[t, 1], p,
+        )  # fmt: skip
         for e in range(12):
-            Dv[t, e] = Ac[_DK[e], _DJ[e]] * dt
+            Dv[t, e] = dv[e] * dt
         for e in range(4):
-            Bv[t, e] = Bc[_BK[e], _BJ[e]] * dt
+            Bv[t, e] = bv[e] * dt
         # q = Q (x - xr), r = R (u - ur) (Q, R symmetric: rows as columns)
         for i in range(8):
             ex[i] = X[t, i] - xr[t, i]
@@ -241,7 +243,7 @@ def _quad_closed_loop_cost_into(X, U, K, sigma, gamma, p, dt, xr, ur, Q, R, QT, 
             for j in range(8):
                 acc += K[t, i, j] * (Xn[t, j] - X[t, j])
             Un[t, i] = acc
-        qm.step_into(Xn[t], Un[t], p, dt, Xn[t + 1])
+        qm.put_row(Xn, t + 1, qm.step_row(Xn, t, Un, t, p, dt))
         for i in range(8):
             ex[i] = Xn[t, i] - xr[t, i]
         for i in range(2):

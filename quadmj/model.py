@@ -99,13 +99,17 @@ _jit = numba.njit(cache=True, nogil=True)
 # on-disk cache when this module is imported (with numba's one-time set-up), so the first
 # solve in a process runs at the speed of the others. The rest compile or load on first use.
 _jit_sig = functools.partial(numba.njit, cache=True, nogil=True)
+# The per-step model functions are inlined into every compiled loop that calls them
+# (numba compiles each function on its own: a call per step through arrays or returned
+# tuples costs more than the arithmetic).
+_inline = numba.njit(inline="always")
 
 # ----------------------------------------------------------------------------------------
 # Compiled kernels. p = [M, m, J, g, L, l] (Params.as_array()).
 # ----------------------------------------------------------------------------------------
 
 
-@_jit
+@_inline
 def _angles(alpha, theta):
     """sin and cos of alpha, theta, phi = 2 alpha - theta and alpha - theta, from four
     trigonometric calls (angle-sum identities; exact at alpha = theta = 0)."""
@@ -117,75 +121,127 @@ def _angles(alpha, theta):
     return sa, ca, st, ct, sp, cp, sat, cat
 
 
-@_jit
-def f_into(x, u, p, out):
-    """out[8] = f(x, u), the continuous-time derivative."""
+@_inline
+def f_values(x0, x1, x2, x3, x4, x5, x6, x7, Fs, Fd, p):
+    """f(x, u), the continuous-time derivative, as an 8-tuple from the state's and the
+    input's entries: scalars only, so the compiled loops keep them in registers (~7x
+    faster than through arrays); ``f_into`` is the array form."""
     M, m, J, g, L, l = p[0], p[1], p[2], p[3], p[4], p[5]
-    alpha, theta, w = x[2], x[3], x[6]
-    Fs, Fd = u[0], u[1]
     rho = m / M
-    sa, ca, st, ct, sp, cp, sat, _ = _angles(alpha, theta)
+    sa, ca, st, ct, sp, cp, sat, _ = _angles(x2, x3)
     # Written so that hover (theta = phi = 0, Fs = (M+m) g) gives exactly zero.
     g4 = st + 0.5 * rho * (st - sp)
     g5 = ct + 0.5 * rho * (ct - cp)
-    mLw2 = m * L * w * w
+    mLw2 = m * L * x6 * x6
     S = M + m
-    out[0] = x[4]
-    out[1] = x[5]
-    out[2] = x[6]
-    out[3] = x[7]
-    out[4] = (mLw2 * sa - Fs * g4) / S
-    out[5] = (-mLw2 * ca + Fs * g5 - S * g) / S
-    out[6] = -Fs * sat / (M * L)
-    out[7] = l * Fd / J
+    return (
+        x4,
+        x5,
+        x6,
+        x7,
+        (mLw2 * sa - Fs * g4) / S,
+        (-mLw2 * ca + Fs * g5 - S * g) / S,
+        -Fs * sat / (M * L),
+        l * Fd / J,
+    )
+
+
+@_inline
+def step_values(x0, x1, x2, x3, x4, x5, x6, x7, Fs, Fd, p, dt):
+    """x + dt f(x, u), the explicit-Euler step, as an 8-tuple (see ``f_values``)."""
+    f = f_values(x0, x1, x2, x3, x4, x5, x6, x7, Fs, Fd, p)
+    return (
+        x0 + dt * f[0],
+        x1 + dt * f[1],
+        x2 + dt * f[2],
+        x3 + dt * f[3],
+        x4 + dt * f[4],
+        x5 + dt * f[5],
+        x6 + dt * f[6],
+        x7 + dt * f[7],
+    )
+
+
+@_inline
+def put_row(X, t, v):
+    """X[t, :8] = the 8-tuple v (inlined into the compiled callers, as ``step_row``)."""
+    X[t, 0], X[t, 1], X[t, 2], X[t, 3] = v[0], v[1], v[2], v[3]
+    X[t, 4], X[t, 5], X[t, 6], X[t, 7] = v[4], v[5], v[6], v[7]
+
+
+@_inline
+def step_row(X, t, U, s, p, dt):
+    """The Euler step from the state X[t] with the input U[s], as an 8-tuple."""
+    return step_values(
+        X[t, 0], X[t, 1], X[t, 2], X[t, 3], X[t, 4], X[t, 5], X[t, 6], X[t, 7],
+        U[s, 0], U[s, 1], p, dt,
+    )  # fmt: skip
+
+
+@_jit
+def f_into(x, u, p, out):
+    """out[8] = f(x, u), the continuous-time derivative."""
+    f = f_values(x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], u[0], u[1], p)
+    for i in range(8):
+        out[i] = f[i]
 
 
 @_jit
 def step_into(x, u, p, dt, out):
-    """out[8] = x + dt f(x, u), the explicit-Euler step (out may not alias x)."""
-    f_into(x, u, p, out)
+    """out[8] = x + dt f(x, u), the explicit-Euler step (out may alias x)."""
+    y = step_values(x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], u[0], u[1], p, dt)
     for i in range(8):
-        out[i] = x[i] + dt * out[i]
+        out[i] = y[i]
+
+
+@_inline
+def jacobian_values(x0, x1, x2, x3, x4, x5, x6, x7, Fs, Fd, p):
+    """The nonzeros of df/dx (a 12-tuple) and df/du (a 4-tuple) in the order of
+    ``JACOBIAN_NONZEROS``; every other entry is exactly zero (see ``f_values``)."""
+    M, m, J, L, l = p[0], p[1], p[2], p[4], p[5]
+    rho = m / M
+    k = 1.0 + 0.5 * rho
+    sa, ca, st, ct, sp, cp, sat, cat = _angles(x2, x3)
+    S = M + m
+    mL = m * L
+    w = x6
+    g4 = k * st - 0.5 * rho * sp
+    g5 = k * ct - 0.5 * rho * cp
+    dv = (
+        1.0,  # d xp' / d vx, and so on for yp, alpha, theta
+        1.0,
+        1.0,
+        1.0,
+        # vx row: (mL w^2 sin(alpha) - Fs g4) / S
+        (mL * w * w * ca + Fs * rho * cp) / S,
+        -Fs * (k * ct + 0.5 * rho * cp) / S,
+        2.0 * mL * w * sa / S,
+        # vy row: (-mL w^2 cos(alpha) + Fs g5) / S - g
+        (mL * w * w * sa + Fs * rho * sp) / S,
+        -Fs * (k * st + 0.5 * rho * sp) / S,
+        -2.0 * mL * w * ca / S,
+        # w_alpha row: -Fs sin(alpha - theta) / (M L)
+        -Fs * cat / (M * L),
+        Fs * cat / (M * L),
+    )
+    # B: Fs drives vx, vy, w_alpha; Fd drives w_theta (l Fd / J)
+    return dv, (-g4 / S, g5 / S, -sat / (M * L), l / J)
 
 
 @_jit
 def continuous_jacobians_into(x, u, p, Ac, Bc):
     """Ac[8, 8] = df/dx, Bc[8, 2] = df/du (every entry written)."""
-    M, m, J, L, l = p[0], p[1], p[2], p[4], p[5]
-    alpha, theta, w = x[2], x[3], x[6]
-    Fs = u[0]
-    rho = m / M
-    k = 1.0 + 0.5 * rho
-    sa, ca, st, ct, sp, cp, sat, cat = _angles(alpha, theta)
-    S = M + m
-    mL = m * L
-    g4 = k * st - 0.5 * rho * sp
-    g5 = k * ct - 0.5 * rho * cp
+    dv, bv = jacobian_values(x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], u[0], u[1], p)
     for i in range(8):
         for j in range(8):
             Ac[i, j] = 0.0
         Bc[i, 0] = 0.0
         Bc[i, 1] = 0.0
-    Ac[0, 4] = 1.0
-    Ac[1, 5] = 1.0
-    Ac[2, 6] = 1.0
-    Ac[3, 7] = 1.0
-    # vx row: (mL w^2 sin(alpha) - Fs g4) / S
-    Ac[4, 2] = (mL * w * w * ca + Fs * rho * cp) / S
-    Ac[4, 3] = -Fs * (k * ct + 0.5 * rho * cp) / S
-    Ac[4, 6] = 2.0 * mL * w * sa / S
-    Bc[4, 0] = -g4 / S
-    # vy row: (-mL w^2 cos(alpha) + Fs g5) / S - g
-    Ac[5, 2] = (mL * w * w * sa + Fs * rho * sp) / S
-    Ac[5, 3] = -Fs * (k * st + 0.5 * rho * sp) / S
-    Ac[5, 6] = -2.0 * mL * w * ca / S
-    Bc[5, 0] = g5 / S
-    # w_alpha row: -Fs sin(alpha - theta) / (M L)
-    Ac[6, 2] = -Fs * cat / (M * L)
-    Ac[6, 3] = Fs * cat / (M * L)
-    Bc[6, 0] = -sat / (M * L)
-    # w_theta row: l Fd / J
-    Bc[7, 1] = l / J
+    Ac[0, 4], Ac[1, 5], Ac[2, 6], Ac[3, 7] = dv[0], dv[1], dv[2], dv[3]
+    Ac[4, 2], Ac[4, 3], Ac[4, 6] = dv[4], dv[5], dv[6]
+    Ac[5, 2], Ac[5, 3], Ac[5, 6] = dv[7], dv[8], dv[9]
+    Ac[6, 2], Ac[6, 3] = dv[10], dv[11]
+    Bc[4, 0], Bc[5, 0], Bc[6, 0], Bc[7, 1] = bv[0], bv[1], bv[2], bv[3]
 
 
 @_jit
@@ -276,7 +332,7 @@ def rollout_into(x0, U, p, dt, X):
     for i in range(8):
         X[0, i] = x0[i]
     for t in range(U.shape[0]):
-        step_into(X[t], U[t], p, dt, X[t + 1])
+        put_row(X, t + 1, step_row(X, t, U, t, p, dt))
 
 
 # ----------------------------------------------------------------------------------------
