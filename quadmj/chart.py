@@ -35,6 +35,7 @@ _TITLE_SIZE = 12.0
 _TICK_LEN = 3.5  # points
 #: rendered texts, (text, size, rotation, colour, dpi) -> (image, origin, -, metrics)
 _TEXT_CACHE: dict[tuple, tuple] = {}
+_PIL_FONTS: dict[tuple, object] = {}
 
 
 def nice_ticks(lo: float, hi: float, *, most: int = 6, integer: bool = False) -> np.ndarray:
@@ -286,9 +287,13 @@ def png_bytes(rgba: np.ndarray, *, dpi: float | None = None) -> bytes:
     unfiltered, deflated at zlib level 1 (plots are mostly flat colour: ~1.6x faster to
     write than Pillow's adaptive filters at the same level, files ~10 % larger)."""
     h, w = rgba.shape[:2]
+    if rgba.shape[2] == 4:  # Pillow drops alpha ~10x faster than a strided numpy copy
+        from PIL import Image
+
+        rgba = np.asarray(Image.fromarray(np.ascontiguousarray(rgba), "RGBA").convert("RGB"))
     raw = np.zeros((h, 1 + 3 * w), dtype=np.uint8)  # a filter byte (0: none) per row
-    raw[:, 1:].reshape(h, w, 3)[:] = rgba[:, :, :3]
-    body = zlib.compress(raw.tobytes(), 1)
+    raw[:, 1:] = rgba.reshape(h, 3 * w)
+    body = zlib.compress(raw, 1)
 
     def chunk(kind: bytes, data: bytes) -> bytes:
         crc = zlib.crc32(kind + data) & 0xFFFFFFFF
@@ -364,29 +369,46 @@ class _Painter:
 
     def glyphs(self, s: str, size: float, rot: int, color: str):
         """``s`` rendered once per process (image [h, w, 4] bottom row first, and the
-        baseline origin in it (ox, oy), pixels, y up) with its (width, height, descent):
-        tick labels repeat across panels and charts, and FreeType's rendering is the
-        costliest part of a text."""
+        baseline origin in it (ox, oy), pixels, y up) with its (width, height, descent),
+        by FreeType through Pillow in matplotlib's default font (~20x cheaper than
+        matplotlib's text path, whose layout and hinting dominated the charts' cost)."""
         key = (s, size, rot, color, self.chart.dpi)
-        if key not in _TEXT_CACHE:
-            w, h, d = self.r.get_text_width_height_descent(s, self.font(size), False)
-            m = 2  # margin, pixels
-            tw, th = math.ceil(w) + 2 * m, math.ceil(h) + 2 * m
-            if rot:
-                tw, th = th, tw
-            from matplotlib.backends.backend_agg import RendererAgg
+        if key in _TEXT_CACHE:
+            return _TEXT_CACHE[key]
+        from PIL import Image, ImageDraw
 
-            tiny = RendererAgg(tw, th, self.chart.dpi)
-            g = self.gc(color)
-            if rot == 0:  # baseline at m + d from the bottom
-                tiny.draw_text(g, m, th - (m + d), s, self.font(size), 0)
-                origin = (m, m + d)
-            else:  # reads upwards from the bottom; the baseline m + h - d from the left
-                tiny.draw_text(g, m + h - d, th - m, s, self.font(size), 90)
-                origin = (m + h - d, m)
-            image = np.ascontiguousarray(np.asarray(tiny.buffer_rgba())[::-1])
-            _TEXT_CACHE[key] = (image, origin, None, (w, h, d))
+        font = self.pil_font(size)
+        x0, y0, x1, y1 = font.getbbox(s, anchor="ls")  # baseline origin; y down
+        w, h, d = float(x1 - x0), float(y1 - y0), float(max(y1, 0))
+        m = 2  # margin, pixels
+        mask = Image.new("L", (x1 - x0 + 2 * m, y1 - y0 + 2 * m), 0)
+        bx, by = m - x0, m - y0  # the baseline origin in the mask (top-down)
+        ImageDraw.Draw(mask).text((bx, by), s, font=font, fill=255, anchor="ls")
+        if rot:  # reading upwards: (x, y) -> (y, W - x)
+            W = mask.size[0]
+            mask = mask.transpose(Image.Transpose.ROTATE_90)
+            bx, by = by, W - bx
+        alpha = np.asarray(mask)
+        from matplotlib.colors import to_rgb
+
+        image = np.empty((*alpha.shape, 4), dtype=np.uint8)
+        image[..., :3] = np.round(np.array(to_rgb(color)) * 255).astype(np.uint8)
+        image[..., 3] = alpha
+        image = np.ascontiguousarray(image[::-1])  # bottom row first
+        _TEXT_CACHE[key] = (image, (bx, image.shape[0] - by), None, (w, h, d))
         return _TEXT_CACHE[key]
+
+    def pil_font(self, size: float):
+        """Pillow's FreeType face of matplotlib's default font at ``size`` points."""
+        key = (size, self.chart.dpi)
+        if key not in _PIL_FONTS:
+            from matplotlib.font_manager import findfont
+            from PIL import ImageFont
+
+            _PIL_FONTS[key] = ImageFont.truetype(
+                findfont(self.font(size)), size * self.chart.dpi / 72.0
+            )
+        return _PIL_FONTS[key]
 
     def text(
         self, x, y, s, *, size=_FONT_SIZE, ha="left", va="baseline", rot=0, color=_EDGE
