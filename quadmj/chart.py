@@ -1,11 +1,12 @@
-"""Fast charts: panels of curves drawn straight onto matplotlib's Agg renderer.
+"""Fast charts: panels of curves laid out by hand and painted without matplotlib.
 
-A matplotlib ``Figure`` of ten ``Axes`` costs ~0.3 s to build and draw here, most of it in
-the axes' tick machinery (every tick is a few artists, laid out on every draw). The
-report's plots need only curves, markers, a grid, tick labels, axis labels, a title and a
-legend per panel, so ``Chart`` lays those out once by hand and paints them with
-``matplotlib.backends.backend_agg.RendererAgg`` (matplotlib's own antialiased renderer and
-fonts; no Figure, Axes or pyplot), ~10x cheaper per panel.
+A matplotlib ``Figure`` of ten ``Axes`` costs ~0.3 s to build and draw here (most of it
+the axes' tick machinery: every tick is a few artists, laid out on every draw), and
+importing matplotlib's Agg backend ~0.25 s more. The report's plots need only curves,
+markers, a grid, tick labels, axis labels, a title and a legend per panel, so ``Chart``
+lays those out once and paints them itself: antialiased strokes and markers by a compiled
+rasterizer (``quadmj.raster``), texts by FreeType through Pillow in matplotlib's default
+font (DejaVu Sans), each text rendered once per process.
 
 Coordinates: a panel's rectangle is (left, bottom, width, height) in fractions of the
 chart; data are mapped through the panel's limits (linearly, or by log10 with ``ylog``).
@@ -21,6 +22,7 @@ import os
 import pathlib
 import struct
 import zlib
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,6 +37,7 @@ _TITLE_SIZE = 12.0
 _TICK_LEN = 3.5  # points
 #: rendered texts, (text, size, rotation, colour, dpi) -> (image, origin, -, metrics)
 _TEXT_CACHE: dict[tuple, tuple] = {}
+_FONTS: dict[tuple, object] = {}
 _PIL_FONTS: dict[tuple, object] = {}
 
 
@@ -76,10 +79,9 @@ def _tick_labels(ticks: np.ndarray, log: bool) -> list[str]:
 
 @dataclasses.dataclass
 class _Item:
-    kind: str  # "line", "fill", "hline", "vline"
+    kind: str  # "line", "hline", "vline"
     x: np.ndarray
     y: np.ndarray
-    y2: np.ndarray | None
     color: str
     lw: float
     ls: str
@@ -132,7 +134,7 @@ class Panel:
         y = np.asarray(y, dtype=float)
         if x.shape != y.shape or x.ndim != 1:
             raise ValueError(f"x and y must be 1-d of one length, got {x.shape}, {y.shape}")
-        self.items.append(_Item("line", x, y, None, color, lw, ls, marker, label, zorder, alpha))
+        self.items.append(_Item("line", x, y, color, lw, ls, marker, label, zorder, alpha))
 
     def hline(self, y: float, **style) -> None:
         """A horizontal line across the panel at y (style as ``line``)."""
@@ -148,7 +150,6 @@ class Panel:
             kind,
             v,
             v,
-            None,
             style.pop("color"),
             style.pop("lw", 1.0),
             style.pop("ls", "-"),
@@ -160,11 +161,6 @@ class Panel:
         if style:
             raise TypeError(f"unknown style {sorted(style)}")
         self.items.append(item)
-
-    def fill(self, x, lo, hi, *, color: str, alpha: float = 0.3, label: str | None = None) -> None:
-        """The band lo <= y <= hi along x."""
-        x, lo, hi = (np.asarray(a, dtype=float) for a in (x, lo, hi))
-        self.items.append(_Item("fill", x, lo, hi, color, 0.0, "-", None, label, 1.0, alpha))
 
     def note(self, fx: float, fy: float, text: str, *, color: str = _EDGE, size: float = 8.0):
         """Text with its top-left corner at (fx, fy), fractions of the panel."""
@@ -193,7 +189,7 @@ class Panel:
             else:
                 if it.kind == "vline":
                     continue
-                vals = [self._y(it.y)] + ([self._y(it.y2)] if it.y2 is not None else [])
+                vals = [self._y(it.y)]
             for v in vals:
                 v = v[np.isfinite(v)]
                 if v.size:
@@ -270,7 +266,7 @@ class Chart:
         return panels
 
     def render(self) -> np.ndarray:
-        """The chart's pixels, uint8 [height, width, 4] (RGBA)."""
+        """The chart's pixels, uint8 [height, width, 3] (RGB)."""
         return _Painter(self).paint()
 
     def save(self, path: str | os.PathLike) -> pathlib.Path:
@@ -287,10 +283,8 @@ def png_bytes(rgba: np.ndarray, *, dpi: float | None = None) -> bytes:
     unfiltered, deflated at zlib level 1 (plots are mostly flat colour: ~1.6x faster to
     write than Pillow's adaptive filters at the same level, files ~10 % larger)."""
     h, w = rgba.shape[:2]
-    if rgba.shape[2] == 4:  # Pillow drops alpha ~10x faster than a strided numpy copy
-        from PIL import Image
-
-        rgba = np.asarray(Image.fromarray(np.ascontiguousarray(rgba), "RGBA").convert("RGB"))
+    if rgba.shape[2] == 4:
+        rgba = rgba[:, :, :3]
     raw = np.zeros((h, 1 + 3 * w), dtype=np.uint8)  # a filter byte (0: none) per row
     raw[:, 1:] = rgba.reshape(h, 3 * w)
     body = zlib.compress(raw, 1)
@@ -306,145 +300,144 @@ def png_bytes(rgba: np.ndarray, *, dpi: float | None = None) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + head + chunk(b"IDAT", body) + chunk(b"IEND", b"")
 
 
+class _Pen(NamedTuple):
+    """How to stroke: colour (r, g, b) 0-255, opacity, width and dashes (on, off; (0, 0):
+    solid) in pixels, clip (x, y, w, h) in pixels with y up (None: the whole chart)."""
+
+    rgb: tuple[float, float, float]
+    alpha: float
+    width: float
+    dashes: tuple[float, float]
+    clip: tuple[float, float, float, float] | None
+
+
 class _Painter:
-    """Paints one ``Chart`` on a ``RendererAgg`` (display coordinates: pixels, y up)."""
+    """Paints one ``Chart`` on a float RGB canvas: strokes and markers by the compiled
+    antialiased rasterizer of ``quadmj.raster``, texts by FreeType (Pillow) in
+    matplotlib's default font. Methods take display coordinates: pixels, y up. (No
+    matplotlib: importing its Agg backend cost as much as drawing the four plots of
+    ``quadmj optimize`` on it.)"""
 
     def __init__(self, chart: Chart) -> None:
-        from matplotlib.backends.backend_agg import RendererAgg
-        from matplotlib.font_manager import FontProperties
+        from quadmj import raster
 
+        self.raster = raster
         self.chart = chart
         self.W = round(chart.size[0] * chart.dpi)
         self.H = round(chart.size[1] * chart.dpi)
-        self.r = RendererAgg(self.W, self.H, chart.dpi)
         self.px = chart.dpi / 72.0  # pixels per point
-        self._fonts: dict[float, object] = {}
-        self._FontProperties = FontProperties
+        self.canvas = np.full((self.H, self.W, 3), 255, dtype=np.uint8)
 
     # -- primitives ----------------------------------------------------------------------
 
-    def font(self, size: float):
-        if size not in self._fonts:
-            self._fonts[size] = self._FontProperties(size=size)
-        return self._fonts[size]
+    def gc(self, color, lw=1.0, ls="-", alpha=1.0, clip=None) -> _Pen:
+        """A pen: ``lw`` in points, ``ls`` '-', '--' or ':' (matplotlib's dash lengths)."""
+        unit = lw * self.px
+        dashes = {"--": (3.7 * unit, 1.6 * unit), ":": (1.0 * unit, 1.65 * unit)}
+        return _Pen(_rgb(color), alpha, unit, dashes.get(ls, (0.0, 0.0)), clip)
 
-    def gc(self, color, lw=1.0, ls="-", alpha=1.0, clip=None):
-        from matplotlib.colors import to_rgba
+    def _clip(self, g: _Pen) -> tuple[float, float, float, float]:
+        if g.clip is None:
+            return 0.0, 0.0, float(self.W), float(self.H)
+        x, y, w, h = g.clip
+        return x, self.H - (y + h), x + w, self.H - y  # top-down
 
-        g = self.r.new_gc()
-        g.set_antialiased(True)
-        g.set_foreground(to_rgba(color, alpha), isRGBA=True)
-        g.set_linewidth(lw)
-        g.set_capstyle("projecting" if ls == "-" else "butt")
-        g.set_joinstyle("round")
-        if ls == "--":
-            g.set_dashes(0, [3.7 * lw, 1.6 * lw])
-        elif ls == ":":
-            g.set_dashes(0, [1.0 * lw, 1.65 * lw])
-        if clip is not None:
-            from matplotlib.transforms import Bbox
+    def _down(self, xy: np.ndarray) -> np.ndarray:
+        """Pixels with y up -> the canvas's (y down), C-contiguous float64 [n, 2]."""
+        out = np.array(xy, dtype=np.float64, order="C", ndmin=2)
+        out[:, 1] = self.H - out[:, 1]
+        return out
 
-            g.set_clip_rectangle(Bbox.from_bounds(*clip))
-        return g
+    def path(self, g: _Pen, xy: np.ndarray) -> None:
+        """A polyline through xy [n, 2] (broken at non-finite points)."""
+        if g.width > 0:
+            self.raster.stroke(self.canvas, self._down(xy), *g.rgb, g.alpha, g.width,
+                               *g.dashes, *self._clip(g))  # fmt: skip
 
-    def path(self, g, xy: np.ndarray, *, codes=None, face=None) -> None:
-        from matplotlib.path import Path
-        from matplotlib.transforms import IdentityTransform
+    def segments(self, g: _Pen, segs: list[tuple[float, float, float, float]]) -> None:
+        """Straight segments (x0, y0, x1, y1), as one polyline broken between them."""
+        if segs:
+            xy = np.full((3 * len(segs), 2), np.nan)
+            xy[0::3] = [s[:2] for s in segs]
+            xy[1::3] = [s[2:] for s in segs]
+            self.path(g, xy)
 
-        self.r.draw_path(g, Path(xy, codes), IdentityTransform(), face)
+    def rect(self, x: float, y: float, w: float, h: float, color, alpha: float) -> None:
+        """Fill the rectangle [x, x+w] x [y, y+h] (pixels, y up; whole pixels)."""
+        j0, j1 = max(round(x), 0), min(round(x + w), self.W)
+        i0, i1 = max(round(self.H - y - h), 0), min(round(self.H - y), self.H)
+        self._blend(i0, i1, j0, j1, np.float32(alpha), color)
 
-    def segments(self, g, segs: list[tuple[float, float, float, float]]) -> None:
-        """Straight segments (x0, y0, x1, y1) as one path."""
-        if not segs:
-            return
-        from matplotlib.path import Path
+    def _blend(self, i0: int, i1: int, j0: int, j1: int, weight, color) -> None:
+        """canvas[i0:i1, j0:j1] += weight (colour - canvas), rounded (weight 0-1)."""
+        region = self.canvas[i0:i1, j0:j1].astype(np.float32)
+        region += weight * (np.asarray(_rgb(color), dtype=np.float32) - region)
+        self.canvas[i0:i1, j0:j1] = (region + 0.5).astype(np.uint8)
 
-        xy = np.asarray(segs, dtype=float).reshape(-1, 2)
-        codes = np.tile([Path.MOVETO, Path.LINETO], len(segs)).astype(np.uint8)
-        self.path(g, xy, codes=codes)
+    def markers(self, it: _Item, xy: np.ndarray, clip, size: float = 6.0) -> None:
+        """Filled markers ('o' or 's', ``size`` points across) at the points xy [n, 2]."""
+        g = self.gc(it.color, 1.0, alpha=it.alpha, clip=clip)
+        square = 1.0 if it.marker == "s" else 0.0
+        self.raster.markers(self.canvas, self._down(xy), *g.rgb, g.alpha, size * self.px,
+                            square, 0.0, *self._clip(g))  # fmt: skip
 
     def text_size(self, s: str, size: float) -> tuple[float, float, float]:
         """(width, height, descent) in pixels."""
-        return self.glyphs(s, size, 0, _EDGE)[3]
+        return self.glyphs(s, size, 0)[2]
 
-    def glyphs(self, s: str, size: float, rot: int, color: str):
-        """``s`` rendered once per process (image [h, w, 4] bottom row first, and the
-        baseline origin in it (ox, oy), pixels, y up) with its (width, height, descent),
-        by FreeType through Pillow in matplotlib's default font (~20x cheaper than
-        matplotlib's text path, whose layout and hinting dominated the charts' cost)."""
-        key = (s, size, rot, color, self.chart.dpi)
+    def glyphs(self, s: str, size: float, rot: int):
+        """``s`` rendered once per process by FreeType (Pillow) in matplotlib's default
+        font: (coverage [h, w] 0-1, the baseline origin in it (x, y from the top),
+        (width, height, descent) in pixels); tick labels repeat across panels and charts."""
+        key = (s, size, rot, self.chart.dpi)
         if key in _TEXT_CACHE:
             return _TEXT_CACHE[key]
         from PIL import Image, ImageDraw
 
-        font = self.pil_font(size)
-        x0, y0, x1, y1 = font.getbbox(s, anchor="ls")  # baseline origin; y down
-        w, h, d = float(x1 - x0), float(y1 - y0), float(max(y1, 0))
+        font = _font(size, self.chart.dpi)
+        x0, y0, x1, y1 = font.getbbox(s, anchor="ls")  # from the baseline origin, y down
+        metrics = (float(x1 - x0), float(y1 - y0), float(max(y1, 0)))
         m = 2  # margin, pixels
         mask = Image.new("L", (x1 - x0 + 2 * m, y1 - y0 + 2 * m), 0)
-        bx, by = m - x0, m - y0  # the baseline origin in the mask (top-down)
+        bx, by = m - x0, m - y0
         ImageDraw.Draw(mask).text((bx, by), s, font=font, fill=255, anchor="ls")
         if rot:  # reading upwards: (x, y) -> (y, W - x)
             W = mask.size[0]
             mask = mask.transpose(Image.Transpose.ROTATE_90)
             bx, by = by, W - bx
-        alpha = np.asarray(mask)
-        from matplotlib.colors import to_rgb
-
-        image = np.empty((*alpha.shape, 4), dtype=np.uint8)
-        image[..., :3] = np.round(np.array(to_rgb(color)) * 255).astype(np.uint8)
-        image[..., 3] = alpha
-        image = np.ascontiguousarray(image[::-1])  # bottom row first
-        _TEXT_CACHE[key] = (image, (bx, image.shape[0] - by), None, (w, h, d))
+        cover = np.asarray(mask, dtype=np.float32) / 255.0
+        _TEXT_CACHE[key] = (cover, (bx, by), metrics)
         return _TEXT_CACHE[key]
-
-    def pil_font(self, size: float):
-        """Pillow's FreeType face of matplotlib's default font at ``size`` points."""
-        key = (size, self.chart.dpi)
-        if key not in _PIL_FONTS:
-            from matplotlib.font_manager import findfont
-            from PIL import ImageFont
-
-            _PIL_FONTS[key] = ImageFont.truetype(
-                findfont(self.font(size)), size * self.chart.dpi / 72.0
-            )
-        return _PIL_FONTS[key]
 
     def text(
         self, x, y, s, *, size=_FONT_SIZE, ha="left", va="baseline", rot=0, color=_EDGE
     ) -> None:
         """``s`` anchored at (x, y) (pixels, y up): ha left/center/right, va
         top/center/baseline/bottom; rot 0 or 90 (reading upwards)."""
-        image, (ox, oy), _, (w, h, d) = self.glyphs(s, size, rot, color)
+        cover, (ox, oy), (w, h, d) = self.glyphs(s, size, rot)
         along = {"left": 0.0, "center": -0.5 * w, "right": -w}[ha]
         across = {"top": -(h - d), "center": -0.5 * (h - 2 * d), "baseline": 0.0, "bottom": d}[va]
         if rot == 0:  # baseline origin at (x + along, y + across)
             bx, by = x + along, y + across
         else:  # baseline (vertical) at x - across, starting at y + along
             bx, by = x - across, y + along
-        self.r.draw_image(self.gc(color), round(bx - ox), round(by - oy), image)
+        top, left = round(self.H - by - oy), round(bx - ox)
+        i0, j0 = max(top, 0), max(left, 0)
+        i1 = min(top + cover.shape[0], self.H)
+        j1 = min(left + cover.shape[1], self.W)
+        if i1 > i0 and j1 > j0:
+            self._blend(i0, i1, j0, j1, cover[i0 - top : i1 - top, j0 - left : j1 - left, None],
+                        color)  # fmt: skip
 
     # -- the chart -----------------------------------------------------------------------
 
     def paint(self) -> np.ndarray:
-        # white background
-        self.path(
-            self.gc("white", 0.0),
-            np.array([[0, 0], [self.W, 0], [self.W, self.H], [0, self.H], [0, 0]], float),
-            face=(1, 1, 1, 1),
-        )
         for p in self.chart.panels:
             self.panel(p)
         if self.chart.title:
-            self.text(
-                0.5 * self.W,
-                self.H - 0.005 * self.H - 2,
-                self.chart.title,
-                size=_TITLE_SIZE,
-                ha="center",
-                va="top",
-            )
-        return np.asarray(self.r.buffer_rgba())
+            self.text(0.5 * self.W, self.H - 0.005 * self.H - 2, self.chart.title,
+                      size=_TITLE_SIZE, ha="center", va="top")  # fmt: skip
+        return self.canvas
 
     def panel(self, p: Panel) -> None:
         L, B, Wf, Hf = p.rect
@@ -509,18 +502,6 @@ class _Painter:
             xy = to_px(np.array(xl), np.array([y, y]))
         elif it.kind == "vline":
             xy = to_px(np.array([it.x[0]] * 2), np.array(yl))
-        elif it.kind == "fill":
-            lo, hi = p._y(it.y), p._y(it.y2)
-            ok = np.isfinite(lo) & np.isfinite(hi)
-            xs = np.concatenate([it.x[ok], it.x[ok][::-1]])
-            ys = np.concatenate([hi[ok], lo[ok][::-1]])
-            if xs.size:
-                self.path(
-                    self.gc(it.color, 0.0, alpha=it.alpha, clip=clip),
-                    to_px(xs, ys),
-                    face=_rgba(it.color, it.alpha),
-                )
-            return
         else:
             x, y = _thin(it.x, p._y(it.y), clip[2])
             xy = to_px(x, y)
@@ -528,23 +509,6 @@ class _Painter:
             self.path(self.gc(it.color, it.lw, it.ls, it.alpha, clip), xy)
         if it.marker:
             self.markers(it, xy, clip)
-
-    def markers(self, it: _Item, xy: np.ndarray, clip, size: float = 6.0) -> None:
-        from matplotlib.path import Path
-        from matplotlib.transforms import Affine2D, IdentityTransform
-
-        shape = Path.unit_circle() if it.marker == "o" else Path.unit_rectangle()
-        half = 0.5 * size * self.px
-        trans = (
-            Affine2D().scale(half)
-            if it.marker == "o"
-            else Affine2D().translate(-0.5, -0.5).scale(2 * half)
-        )
-        ok = np.all(np.isfinite(xy), axis=1)
-        g = self.gc(it.color, 1.0, alpha=it.alpha, clip=clip)
-        self.r.draw_markers(
-            g, shape, trans, Path(xy[ok]), IdentityTransform(), _rgba(it.color, it.alpha)
-        )
 
     def legend(self, p: Panel, to_px, clip) -> None:
         entries = [it for it in p.items if it.label]
@@ -569,27 +533,15 @@ class _Painter:
         else:
             bx, by = corners[p.legend_loc]
         box = np.array([[bx, by], [bx + bw, by], [bx + bw, by + bh], [bx, by + bh], [bx, by]])
-        self.path(self.gc("#cccccc", 0.8, alpha=0.8), box, face=(1, 1, 1, 0.8))
+        self.rect(bx, by, bw, bh, "white", 0.8)
+        self.path(self.gc("#cccccc", 0.8, alpha=0.8), box)
         for i, it in enumerate(entries):
             yc = by + bh - pad - (i + 0.5) * row_h
-            if it.kind == "fill":
-                sw = np.array(
-                    [
-                        [bx + pad, yc - 3 * px],
-                        [bx + pad + line_w, yc - 3 * px],
-                        [bx + pad + line_w, yc + 3 * px],
-                        [bx + pad, yc + 3 * px],
-                    ]
-                )
-                self.path(
-                    self.gc(it.color, 0.0, alpha=it.alpha), sw, face=_rgba(it.color, it.alpha)
-                )
-            else:
-                seg = np.array([[bx + pad, yc], [bx + pad + line_w, yc]])
-                if it.ls:
-                    self.path(self.gc(it.color, it.lw, it.ls, it.alpha), seg)
-                if it.marker:
-                    self.markers(it, seg.mean(axis=0, keepdims=True), None)
+            seg = np.array([[bx + pad, yc], [bx + pad + line_w, yc]])
+            if it.ls:
+                self.path(self.gc(it.color, it.lw, it.ls, it.alpha), seg)
+            if it.marker:
+                self.markers(it, seg.mean(axis=0, keepdims=True), None)
             self.text(bx + pad + line_w + gap, yc, it.label, size=size, va="center")
 
     @staticmethod
@@ -607,10 +559,28 @@ class _Painter:
         return count
 
 
-def _rgba(color, alpha: float):
-    from matplotlib.colors import to_rgba
+def _rgb(color) -> tuple[float, float, float]:
+    """(r, g, b) 0-255 of a colour name or '#rrggbb'."""
+    from PIL import ImageColor
 
-    return to_rgba(color, alpha)
+    r, g, b = ImageColor.getrgb(color)[:3]
+    return float(r), float(g), float(b)
+
+
+def _font(size: float, dpi: float):
+    """Pillow's FreeType face of DejaVu Sans (matplotlib's default font, from its data
+    folder, found without importing matplotlib) at ``size`` points."""
+    key = (size, dpi)
+    if key not in _FONTS:
+        import importlib.util
+
+        from PIL import ImageFont
+
+        spec = importlib.util.find_spec("matplotlib")
+        folder = pathlib.Path(next(iter(spec.submodule_search_locations or [])))
+        ttf = folder / "mpl-data" / "fonts" / "ttf" / "DejaVuSans.ttf"
+        _FONTS[key] = ImageFont.truetype(str(ttf), size * dpi / 72.0)
+    return _FONTS[key]
 
 
 def _thin(x: np.ndarray, y: np.ndarray, width_px: float):

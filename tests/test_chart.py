@@ -59,7 +59,7 @@ def test_a_curve_lands_where_its_data_say_and_is_clipped_to_its_panel():
     p.xlim, p.ylim = (0.0, 1.0), (0.0, 1.0)
     p.line([-1.0, 2.0], [0.25, 0.25], color="#ff0000", lw=1.0)  # runs past both edges
     img = c.render()
-    assert img.shape == (300, 400, 4)
+    assert img.shape == (300, 400, 3)
     red = _red(img)
     rows = np.flatnonzero(red.any(axis=1))
     cols = np.flatnonzero(red.any(axis=0))
