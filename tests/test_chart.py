@@ -114,3 +114,25 @@ def test_long_curves_are_thinned_to_their_extremes_per_pixel_column(rng):
     assert np.nanmax(yy) == 5.0 and np.isnan(yy).sum() == 1
     assert np.nanmin(yy) == np.nanmin(y)
     assert np.all(np.diff(tt) > 0)
+
+
+def test_raster_stroke_coverage_dashes_clip_and_breaks():
+    from quadmj import raster
+
+    img = np.full((20, 100, 3), 255, dtype=np.uint8)
+    pts = np.array([[10.0, 10.0], [90.0, 10.0]])  # y = 10 is the boundary of rows 9 and 10
+    raster.stroke(img, pts, 0.0, 0.0, 0.0, 1.0, 3.0, 0.0, 0.0, 0.0, 0.0, 100.0, 20.0)
+    col = img[:, 50, 0].astype(int)
+    # width 3 about y = 10 covers [8.5, 11.5]: rows 9, 10 fully, rows 8, 11 by half
+    assert col[9] == col[10] == 0 and col[8] == col[11] == 128
+    assert np.all(col[:8] == 255) and np.all(col[12:] == 255)
+    # dashed 5 on / 5 off along 80 px: 8 dashes; clipped at x = 60; a NaN breaks the line
+    img[:] = 255
+    raster.stroke(img, pts, 0.0, 0.0, 0.0, 1.0, 2.0, 5.0, 5.0, 0.0, 0.0, 60.0, 20.0)
+    row = img[10, :, 0] < 128
+    runs = np.flatnonzero(np.diff(row.astype(int)) == 1)
+    assert len(runs) == 5 and not row[60:].any()  # dashes at 10, 20, ..., 50 before the clip
+    img[:] = 255
+    broken = np.array([[10.0, 10.0], [40.0, 10.0], [np.nan, np.nan], [60.0, 10.0], [90.0, 10.0]])
+    raster.stroke(img, broken, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 100.0, 20.0)
+    assert img[10, 25, 0] == 0 and img[10, 50, 0] == 255 and img[10, 75, 0] == 0
