@@ -1,10 +1,11 @@
-"""The report's plots as PNG files (matplotlib, Agg backend, written atomically).
+"""The report's plots as PNG files (written atomically).
 
-Drawn for speed (the four plots of ``quadmj optimize`` take ~0.4 s, not 3 s): figures
-are made with ``matplotlib.figure.Figure`` on an Agg canvas (no pyplot, no GUI backend),
-with fixed margins instead of a layout engine (constrained layout re-draws every figure
-several times to measure it), plain-text symbols instead of mathtext, and long curves
-thinned to at most ~2 points per pixel column before drawing.
+Drawn for speed. The trajectory-generation plots are ``quadmj.chart`` charts, laid out by
+hand and painted without matplotlib (the four plots of ``quadmj optimize`` take ~0.15 s,
+not 3 s). The tracking plots are ``matplotlib.figure.Figure`` on an Agg canvas (no
+pyplot, no GUI backend), with fixed margins instead of a layout engine (constrained
+layout re-draws every figure several times to measure it), plain-text symbols instead of
+mathtext, and long curves thinned to at most ~2 points per pixel column before drawing.
 
 Trajectory generation (chapter 3): ``plot_trajectory`` (optimal vs desired, all states and
 inputs; optionally intermediate iterates), ``plot_armijo`` (cost along the step size with
