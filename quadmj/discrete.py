@@ -92,6 +92,11 @@ def _quad_second_order_into(X, U, p, dt, lam, Hxx, Huu, Hux):
                 Hux[t, i, j] = dt * H[8 + i, j]
 
 
+def _diagonal(M: np.ndarray) -> bool:
+    """Whether the square matrix M has no nonzero off its diagonal."""
+    return not np.any(M - np.diag(np.diag(M)))
+
+
 def _c(a) -> np.ndarray:
     """``a`` as a C-contiguous float64 array (no copy when it already is one): the compiled
     kernels have explicit signatures."""
@@ -129,14 +134,26 @@ def _quad_riccati_into(A, B, Q, R, S, q, r, QT, qT, K, sigma, P, p):
 _F1, _F2, _F3 = "f8[::1]", "f8[:, ::1]", "f8[:, :, ::1]"
 
 
+@numba.njit(inline="always")
+def _weighted(v, M, j, diag):
+    """sum_i v[i] M[i, j]; for a diagonal M (``diag``) just v[j] M[j, j], the same number
+    (the other terms are exact zeros)."""
+    if diag:
+        return v[j] * M[j, j]
+    acc = 0.0
+    for i in range(v.shape[0]):
+        acc += v[i] * M[i, j]
+    return acc
+
+
 @numba.njit(
     f"i8({_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, f8, "
-    f"{_F3}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1})",
+    f"{_F3}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, {_F1}, b1)",
     cache=True,
     nogil=True,
     error_model="numpy",
 )
-def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv, q, r, out):
+def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv, q, r, out, diag):
     T = U.shape[0]
     S0 = np.zeros((2, 8))
     lam_n, lam = np.empty(8), np.empty(8)  # lam[t+1], lam[t]
@@ -166,10 +183,7 @@ def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv
         for i in range(2):
             eu[i] = U[t, i] - ur[t, i]
         for j in range(8):
-            acc = 0.0
-            for i in range(8):
-                acc += ex[i] * Q[i, j]
-            q[t, j] = acc
+            q[t, j] = _weighted(ex, Q, j, diag)
         for j in range(2):
             acc = 0.0
             for i in range(2):
@@ -225,13 +239,13 @@ def _quad_direction_into(X, U, xr, ur, Q, R, QT, p, dt, K, sigma, dX, dU, Dv, Bv
 
 @numba.njit(
     f"f8({_F2}, {_F2}, {_F3}, {_F2}, f8, {_F1}, f8, {_F2}, {_F2}, {_F2}, {_F2}, {_F2}, "
-    f"{_F2}, {_F2})",
+    f"{_F2}, {_F2}, b1)",
     cache=True,
     nogil=True,
 )
-def _quad_closed_loop_cost_into(X, U, K, sigma, gamma, p, dt, xr, ur, Q, R, QT, Xn, Un):
+def _quad_closed_loop_cost_into(X, U, K, sigma, gamma, p, dt, xr, ur, Q, R, QT, Xn, Un, diag):
     """``_quad_closed_loop_into`` with the tracking cost J(Xn, Un) of ``quadmj.cost``
-    accumulated on the way (inf if it is not finite)."""
+    accumulated on the way (inf if it is not finite); ``diag``: Q is diagonal."""
     T = U.shape[0]
     for i in range(8):
         Xn[0, i] = X[0, i]
@@ -249,10 +263,7 @@ def _quad_closed_loop_cost_into(X, U, K, sigma, gamma, p, dt, xr, ur, Q, R, QT, 
         for i in range(2):
             eu[i] = Un[t, i] - ur[t, i]
         for j in range(8):
-            acc = 0.0
-            for i in range(8):
-                acc += ex[i] * Q[i, j]
-            Jx += acc * ex[j]
+            Jx += _weighted(ex, Q, j, diag) * ex[j]
         for j in range(2):
             acc = 0.0
             for i in range(2):
@@ -308,7 +319,7 @@ class EulerQuadrotor:
         out = np.zeros(4)
         failed = _quad_direction_into(
             _c(X), _c(U), cost.x_ref, cost.u_ref, cost.Q, cost.R, cost.QT, self._p, self.dt,
-            K, sigma, dX, dU, *scratch, out,
+            K, sigma, dX, dU, *scratch, out, _diagonal(cost.Q),
         )  # fmt: skip
         return int(failed), float(out[0]), float(out[1]), float(out[2]), bool(out[3])
 
@@ -325,7 +336,7 @@ class EulerQuadrotor:
         Xn, Un = np.empty_like(X), np.empty_like(U)
         J = _quad_closed_loop_cost_into(
             X, U, _c(K), _c(sigma), float(gamma), self._p, self.dt, cost.x_ref, cost.u_ref,
-            cost.Q, cost.R, cost.QT, Xn, Un,
+            cost.Q, cost.R, cost.QT, Xn, Un, _diagonal(cost.Q),
         )  # fmt: skip
         return Xn, Un, float(J)
 

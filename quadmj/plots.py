@@ -1,7 +1,7 @@
 """The report's plots as PNG files (written atomically).
 
 Drawn for speed. The trajectory-generation plots are ``quadmj.chart`` charts, laid out by
-hand and painted without matplotlib (the four plots of ``quadmj optimize`` take ~0.15 s,
+hand and painted without matplotlib (the four plots of ``quadmj optimize`` take ~0.2 s,
 not 3 s). The tracking plots are ``matplotlib.figure.Figure`` on an Agg canvas (no
 pyplot, no GUI backend), with fixed margins instead of a layout engine (constrained
 layout re-draws every figure several times to measure it), plain-text symbols instead of

@@ -216,3 +216,18 @@ def test_workspace_reuse_keeps_results_apart_and_threads_apart():
     for res in results:
         np.testing.assert_array_equal(res.K, K)
         np.testing.assert_array_equal(res.x, x)
+
+
+def test_diagonal_weights_shortcut_gives_the_same_numbers(monkeypatch):
+    """Diagonal Q (every task's): the kernels skip the exact zeros, same results bitwise."""
+    import quadmj.discrete as qd
+
+    task = get_task("1")
+    p = task.problem()
+    assert qd._diagonal(p.cost.Q) and not qd._diagonal(np.ones((8, 8)))
+    short = solve(p.model, p.cost, p.x0, p.U0, task.newton)
+    monkeypatch.setattr(qd, "_diagonal", lambda M: False)
+    dense = solve(p.model, p.cost, p.x0, p.U0, task.newton)
+    np.testing.assert_array_equal(short.x, dense.x)
+    np.testing.assert_array_equal(short.K, dense.K)
+    assert short.cost == dense.cost and short.iterations == dense.iterations
