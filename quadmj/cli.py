@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import json
 import os
 import sys
 from collections.abc import Sequence
 
-__all__ = ["main"]
+__all__ = ["entry", "main"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -114,15 +115,30 @@ def _print_table(rows: list[tuple[str, str]]) -> None:
         print(f"  {key:<{width}}  {value}")
 
 
-def _cmd_optimize(args: argparse.Namespace) -> int:
-    from quadmj.outputs import optimize_name
-    from quadmj.runs import optimize
+@contextlib.contextmanager
+def _no_cyclic_gc():
+    """Python's cyclic garbage collector off for a short, bounded command: its passes over
+    the ~10^6 long-lived objects that importing numba and matplotlib creates cost ~0.15 s
+    of a ~1 s command (and the memory held by cycles meanwhile is a few MB)."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
-    task = _task_from_args(args)
-    out = args.out or f"runs/{args.name or optimize_name(task)}"
-    run = optimize(
-        task, out, plots=not args.no_plots, progress=_show_progress(args), force=args.force
-    )
+
+def _cmd_optimize(args: argparse.Namespace) -> int:
+    with _no_cyclic_gc():
+        from quadmj.outputs import optimize_name
+        from quadmj.runs import optimize
+
+        task = _task_from_args(args)
+        out = args.out or f"runs/{args.name or optimize_name(task)}"
+        run = optimize(
+            task, out, plots=not args.no_plots, progress=_show_progress(args), force=args.force
+        )
     res = run.result
     with _stdout_guard():
         _print_optimize(args, task, run)
@@ -1335,11 +1351,43 @@ def _positive_int(text: str) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI with ``argv`` (default ``sys.argv[1:]``); returns the exit code."""
+    return _run(argv)[1]
+
+
+#: Commands that start no process or thread and hold nothing open when they return: the
+#: console script ends them without Python's teardown of the ~2000 modules they import
+#: (numba's LLVM, matplotlib), which takes ~0.2 s after the work is done.
+_QUICK_EXIT = frozenset({"optimize", "check-model"})
+
+
+def entry() -> None:
+    """The ``quadmj`` console script: ``main``, then the exit. Every file a command writes
+    is complete (atomically in place) and its output flushed before it returns; a command
+    of ``_QUICK_EXIT`` then leaves through ``os._exit``."""
+    command, code = _run(None)
+    if command in _QUICK_EXIT:
+        import logging
+
+        logging.shutdown()
+        with contextlib.suppress(BrokenPipeError, ValueError):
+            sys.stdout.flush()
+        with contextlib.suppress(BrokenPipeError, ValueError):
+            sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
+def _run(argv: Sequence[str] | None) -> tuple[str | None, int]:
+    """(the command that ran, or None for --help and usage errors; its exit code)."""
     parser = _build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # --help, --version and usage errors
-        return int(exc.code or 0)
+        return None, int(exc.code or 0)
+    return args.command, _dispatch(args)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     if args.command in ("track", "render"):
         # MuJoCo fixes its OpenGL backend at import: choose it first (egl when headless).
         from quadmj.render import select_gl_backend
@@ -1361,4 +1409,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import threading
 import time
 from collections.abc import Callable
 
@@ -248,7 +249,7 @@ def solve(
     log: list[IterationLog] = []
     # (k, X, U, K, sigma, J, dJ, gamma) of the first and newest steps, for Armijo plots
     steps: list[tuple] = []
-    ws = _Workspace(TT - 1, n, m, cost)
+    ws = _workspace(TT - 1, n, m, cost, model)
 
     def finish(status: Status, message: str, iterations: int, gains) -> NewtonResult:
         elapsed = time.perf_counter() - t_start  # the Armijo plots' samples are not timed
@@ -324,9 +325,14 @@ def solve(
 
 
 class _Workspace:
-    """Buffers reused across iterations (T stages, n states, m inputs)."""
+    """Buffers reused across iterations (T stages, n states, m inputs) and, through
+    ``_workspace``, across the solves of one thread (fresh buffers of ~1 MB cost ~500
+    page faults per solve, as much time as an iteration)."""
 
-    def __init__(self, T: int, n: int, m: int, cost: TrackingCost) -> None:
+    def __init__(self, T: int, n: int, m: int, cost: TrackingCost, model=None) -> None:
+        scratch = getattr(model, "direction_scratch", None)
+        self.key = (T, n, m, type(model))
+        self.scratch = scratch(T) if scratch is not None else None
         self.K = np.empty((T, m, n))
         self.sigma = np.empty((T, m))
         self.P = np.empty((T + 1, n, n))
@@ -336,6 +342,18 @@ class _Workspace:
         self.dU = np.empty((T, m))
         self.zero_dx = np.zeros(n)
         self.Q1, self.R1, self.S1 = cost.Q[None], cost.R[None], np.zeros((1, m, n))
+
+
+_CACHE = threading.local()
+
+
+def _workspace(T: int, n: int, m: int, cost: TrackingCost, model) -> _Workspace:
+    """This thread's workspace for the shape (the last one kept), with ``cost``'s weights."""
+    ws = getattr(_CACHE, "ws", None)
+    if ws is None or ws.key != (T, n, m, type(model)):
+        ws = _CACHE.ws = _Workspace(T, n, m, cost, model)
+    ws.Q1, ws.R1 = cost.Q[None], cost.R[None]
+    return ws
 
 
 @dataclasses.dataclass(frozen=True)
@@ -360,8 +378,15 @@ class Direction:
 def descent_direction(
     model: DiscreteModel, cost: TrackingCost, X, U, *, method: str, workspace: _Workspace
 ) -> Direction:
-    """Steps 1-4 of the module docstring: linearize, co-states, the Riccati pass, dJ."""
+    """Steps 1-4 of the module docstring: linearize, co-states, the Riccati pass, dJ.
+    (A model with ``direction_into``, e.g. ``EulerQuadrotor``, does the regularized
+    method's steps in one compiled pass.)"""
     ws = workspace
+    if method == "regularized" and ws.scratch is not None:
+        failed, dJ, grad_norm, du_norm, finite = model.direction_into(
+            X, U, cost, ws.K, ws.sigma, ws.dX, ws.dU, ws.scratch
+        )
+        return _direction(ws, failed, dJ, grad_norm, 0.0, du_norm=du_norm, gains_finite=finite)
     A, B = (np.ascontiguousarray(a, dtype=np.float64) for a in model.linearize(X, U))
     st = model.structure or lqr.Structure.of(A, B)
     q, r, qT = cost.gradients(X, U)
@@ -389,17 +414,31 @@ def descent_direction(
         while tau > 0.0 and riccati(ws.Q1 + tau * Hxx, ws.R1 + tau * Huu, tau * Hux) >= 0:
             tau = 0.0 if tau < 1.0 / 64 else 0.5 * tau
     failed = -1 if tau > 0.0 else riccati(ws.Q1, ws.R1, ws.S1)
+    dJ = np.nan
+    if failed < 0:
+        lqr.forward_into(A, B, *st, ws.K, ws.sigma, ws.zero_dx, ws.dX, ws.dU)
+        dJ = float(np.sum(q * ws.dX[:-1]) + np.sum(r * ws.dU) + qT @ ws.dX[-1])
+    return _direction(ws, failed, dJ, grad_norm, tau)
+
+
+def _direction(
+    ws: _Workspace, failed: int, dJ: float, grad_norm: float, tau: float, *,
+    du_norm: float | None = None, gains_finite: bool | None = None,
+) -> Direction:  # fmt: skip
+    """The ``Direction`` in the workspace's buffers, with the one failure exit: a Riccati
+    pass that stopped at stage ``failed`` (>= 0), or a non-finite result. ``du_norm`` and
+    ``gains_finite`` (computed here unless given): ||dU|| and whether K is finite."""
     if failed >= 0:
         return Direction(
             ws.K, ws.sigma, ws.dX, ws.dU, np.nan, np.nan, grad_norm, tau,
             f"Riccati pass failed at stage {failed} (H not positive definite)",
         )  # fmt: skip
-    lqr.forward_into(A, B, *st, ws.K, ws.sigma, ws.zero_dx, ws.dX, ws.dU)
-    dJ = float(np.sum(q * ws.dX[:-1]) + np.sum(r * ws.dU) + qT @ ws.dX[-1])
-    failure = "" if np.isfinite(dJ) and np.all(np.isfinite(ws.K)) else "non-finite direction"
-    return Direction(
-        ws.K, ws.sigma, ws.dX, ws.dU, dJ, float(np.linalg.norm(ws.dU)), grad_norm, tau, failure
-    )
+    if gains_finite is None:
+        gains_finite = bool(np.all(np.isfinite(ws.K)))
+    if du_norm is None:
+        du_norm = float(np.linalg.norm(ws.dU))
+    failure = "" if np.isfinite(dJ) and gains_finite else "non-finite direction"
+    return Direction(ws.K, ws.sigma, ws.dX, ws.dU, dJ, du_norm, grad_norm, tau, failure)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -421,8 +460,7 @@ def armijo_search(
     J(gamma) <= J + c gamma dJ with J(gamma) finite (a non-finite cost is no decrease)."""
     gamma, trials = opts.gamma0, []
     for _ in range(opts.max_trials):
-        Xn, Un = model.closed_loop(X, U, d.K, d.sigma, gamma)
-        Jn = cost.value(Xn, Un)
+        Xn, Un, Jn = _update(model, cost, X, U, d.K, d.sigma, gamma)
         trials.append((gamma, Jn))
         if np.isfinite(Jn) and Jn <= J + opts.armijo_c * gamma * d.dJ:
             return ArmijoStep(gamma, Xn, Un, Jn, tuple(trials))
@@ -430,10 +468,20 @@ def armijo_search(
     return ArmijoStep(0.0, None, None, np.inf, tuple(trials))
 
 
+def _update(model, cost, X, U, K, sigma, gamma: float):
+    """The closed-loop update at step size gamma and its cost: (X+, U+, J(X+, U+)), in one
+    compiled pass when the model has ``closed_loop_cost``."""
+    fused = getattr(model, "closed_loop_cost", None)
+    if fused is not None:
+        return fused(X, U, K, sigma, gamma, cost)
+    Xn, Un = model.closed_loop(X, U, K, sigma, gamma)
+    return Xn, Un, cost.value(Xn, Un)
+
+
 def _armijo_profile(model, cost, step, opts: NewtonOptions) -> ArmijoProfile:
     k, X, U, K, sigma, J, dJ, accepted = step
     gammas = np.linspace(0.0, opts.gamma0, opts.armijo_samples)
-    costs = np.array([cost.value(*model.closed_loop(X, U, K, sigma, g)) for g in gammas])
+    costs = np.array([_update(model, cost, X, U, K, sigma, g)[2] for g in gammas])
     return ArmijoProfile(k, J, dJ, opts.armijo_c, gammas, costs, accepted)
 
 
