@@ -3,6 +3,7 @@ the condensing, the closed loop.
 
   python benchmarks/bench_mpc.py                  # short envelope, all tables (~5 min)
   python benchmarks/bench_mpc.py --envelope full  # every scenario of benchmarks/envelope.py
+  python benchmarks/bench_mpc.py --only envelope --envelope offsets --envelope-repeats 3 --qp daqp
 
 Tables (task 2, 30 s, MuJoCo with rotor limits, default MPC settings but the back end):
 1. Per scenario and back end: the QP time per step (update + solve, wall clock) p50 /
@@ -66,29 +67,57 @@ def pct(values) -> str:
 
 
 # -- 1. envelope --------------------------------------------------------------------------
-def envelope_table(task, which: str) -> None:
+def envelope_table(task, which: str, repeats: int = 1, backends=tuple(BACKENDS)) -> None:
     cases = plant_corners() + offset_corners() + gust_cases()
     if which == "short":
         cases = [c for c in cases if c[0] in SHORT]
+    elif which == "offsets":  # the single initial offsets of #8
+        cases = [c for c in offset_corners() if "," not in c[0]]
     print("\n## 1. Per scenario: QP time per step [ms] p50 / p99 / max (task 2, MuJoCo)\n")
+    if repeats > 1:
+        print(f"(each scenario {repeats} times in turn; medians of the runs' p50 / p99 / max, "
+              "and every run's p99)\n")  # fmt: skip
     print(
         "| scenario | qp | QP step (update + solve) | same, CPU time | solver's own | call "
         "| deadline misses | budget overruns | failures | verdict | loop [s] |"
+        + (" p99 of each run |" if repeats > 1 else "")
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for name, kw in BACKENDS.items():
+    print("|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if repeats > 1 else ""))
+    for name in backends:
+        kw = BACKENDS[name]
         prepared = prepare(task, TrackSettings(controller="mpc", ics=(), mpc=MPCSettings(**kw)))
-        for label, scenario in cases:
-            r = simulate(prepared, scenario)
-            st, cl = r.closed_loop.controller_stats, r.closed_loop
+        runs = {label: [] for label, _ in cases}
+        for _ in range(repeats):
+            for label, scenario in cases:
+                runs[label].append(simulate(prepared, scenario))
+        for label, _ in cases:
+            rs = runs[label]
+            st = [r.closed_loop.controller_stats for r in rs]
+            keys = ("qp_time_ms", "qp_cpu_ms", "solve_time_ms", "call_time_ms")
+            cols = [pct_median([s[k] for s in st]) for k in keys]
+            counts = [
+                sum(s["deadline_misses"] for s in st),
+                sum(s["budget_overruns"] for s in st),
+                sum(len(s["failures"]) for s in st),
+            ]
+            verdicts = ",".join(sorted({r.verdict.verdict for r in rs}))
+            wall = statistics.median(r.closed_loop.wall_time_s for r in rs)
+            each = ", ".join(f"{np.percentile(s['qp_time_ms'], 99):.3f}" for s in st)
             print(
-                f"| {label} | {name} | {pct(st['qp_time_ms'])} | {pct(st['qp_cpu_ms'])} | "
-                f"{pct(st['solve_time_ms'])} | "
-                f"{pct(st['call_time_ms'])} | {st['deadline_misses']} | "
-                f"{st['budget_overruns']} | {len(st['failures'])} | {r.verdict.verdict} | "
-                f"{cl.wall_time_s:.2f} |",
+                f"| {label} | {name} | " + " | ".join(cols) + " | "
+                + " | ".join(str(c) for c in counts)
+                + f" | {verdicts} | {wall:.2f} |" + (f" {each} |" if repeats > 1 else ""),
                 flush=True,
-            )
+            )  # fmt: skip
+
+
+def pct_median(series) -> str:
+    """Median over runs of each run's p50 / p99 / max."""
+    a = [np.asarray(v, float) for v in series]
+    p50 = statistics.median(np.percentile(v, 50) for v in a)
+    p99 = statistics.median(np.percentile(v, 99) for v in a)
+    top = statistics.median(v.max() for v in a)
+    return f"{p50:.3f} / {p99:.3f} / {top:.2f}"
 
 
 # -- 2. the same QPs ----------------------------------------------------------------------
@@ -460,7 +489,9 @@ def rti_table(task) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--envelope", choices=("short", "full", "none"), default="short")
+    ap.add_argument("--envelope", choices=("short", "full", "offsets", "none"), default="short")
+    ap.add_argument("--envelope-repeats", type=int, default=1, help="runs per scenario")
+    ap.add_argument("--qp", choices=("daqp", "osqp", "both"), default="both")
     ap.add_argument("--qps-from", default="alpha+1,theta+0.4,vx+1.5,vy+1.5")
     ap.add_argument("--cvxpy-steps", type=int, default=300)
     ap.add_argument("--tight-every", type=int, default=20)
@@ -474,7 +505,8 @@ def main() -> None:
     only = set(args.only or ("envelope", "same", "condense", "loop", "rti"))
     print(f"load average at start: {os.getloadavg()[0]:.2f} (2 cores)")
     if "envelope" in only and args.envelope != "none":
-        envelope_table(task, args.envelope)
+        backends = tuple(BACKENDS) if args.qp == "both" else (args.qp,)
+        envelope_table(task, args.envelope, args.envelope_repeats, backends)
     if "same" in only:
         same_qps_table(task, args.qps_from, args.cvxpy_steps, args.tight_every, args.save_qps)
     if "condense" in only:
