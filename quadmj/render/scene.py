@@ -177,6 +177,36 @@ class _Path:
     times: np.ndarray | None = None  # [P] for the flown trail, drawn up to the current time
 
 
+@dataclasses.dataclass
+class _Lines:
+    """Polylines joined for one pass: points [Q, 3] (world), dist [Q, 1] (each point's
+    path's), start [S] (segment i joins points start[i] and start[i] + 1), width [S] px
+    and rgba (S arrays [4] float32), in the order the paths were given."""
+
+    points: np.ndarray
+    dist: np.ndarray
+    start: np.ndarray
+    width: np.ndarray
+    rgba: list
+
+    @classmethod
+    def of(cls, paths: list[_Path]) -> _Lines:
+        pts = [p.points for p in paths]
+        sizes = [len(q) for q in pts]
+        offsets = np.cumsum([0, *sizes])
+        start = [offsets[i] + np.arange(n - 1) for i, n in enumerate(sizes) if n > 1]
+        nseg = [max(n - 1, 0) for n in sizes]
+        return cls(
+            np.concatenate(pts) if pts else np.zeros((0, 3)),
+            np.concatenate([np.full(n, p.dist) for n, p in zip(sizes, paths)] or [np.zeros(0)])[
+                :, None
+            ],
+            np.concatenate(start).astype(int) if start else np.zeros(0, int),
+            np.concatenate([np.full(n, p.width) for n, p in zip(nseg, paths)] or [np.zeros(0)]),
+            [p.rgba for n, p in zip(nseg, paths) for _ in range(n)],
+        )
+
+
 class Panel:
     """Renders one flight with one model; frames at times t[0] + k / fps, held at the end."""
 
@@ -199,6 +229,10 @@ class Panel:
     # The text boxes painted by MuJoCo in the GL pass (True) or, the same pixels, by numpy
     # into the frame read back (``Overlay.composite``, ~2 ms faster per frame).
     overlay_in_gl = False
+    # The lines of a frame (grid, paths, rings) moved towards the camera in one numpy pass
+    # and put in the scene in one loop (True), or path by path as ``_add_paths`` and
+    # ``_add_rings`` do (False): the same geoms, ~1.5 ms slower per frame.
+    batched_lines = True
 
     def __init__(
         self, model, x, t, x_ref, x_opt, labels, options: VideoOptions, u=None, rotor_max=None
@@ -239,6 +273,13 @@ class Panel:
         self.line_w = max(1.0, round(5.0 * options.width / 640.0) / 2)  # 2.5 px at 640
         self.paths = self._build_paths() if options.show_paths else []
         self.grid_lines = self._build_grid() if options.show_paths and options.grid else []
+        # What ``_add_lines`` draws per frame: the grid and the desired paths joined once,
+        # the flown trail, and the target rings' centres (world [frames, 3]).
+        self.static_lines = _Lines.of(self.grid_lines + self.paths[:-1])
+        self.trail = self.paths[-1] if self.paths else None
+        self.drone_at = self._world(self.xs, False)
+        rings = ((self.xs_ref, _RGBA_REF, 0.045), (self.xs_opt, _RGBA_OPT, 0.03))
+        self.rings = [(self._world(xs, False), c, r) for xs, c, r in rings if xs is not None]
 
         self.camera = self._main_camera()
         self.option = mujoco.MjvOption()
@@ -469,10 +510,13 @@ class Panel:
             self._add_backdrop(self.backdrop_rgba)
         self._add_link(self._LINK_Y)
         if self.options.show_paths:
-            if self.options.grid:
-                self._add_paths(k, self.grid_lines)
-            self._add_paths(k, self.paths)
-            self._add_rings(k, self._RING_Y, _CIRCLE)
+            if self.batched_lines:
+                self._add_lines(k, self.static_lines, self.trail, self._RING_Y, _CIRCLE)
+            else:
+                if self.options.grid:
+                    self._add_paths(k, self.grid_lines)
+                self._add_paths(k, self.paths)
+                self._add_rings(k, self._RING_Y, _CIRCLE)
         self._add_thrust(k, self._LINK_Y)
         self.canvas.render(self.scene)
         if self.inset_cam >= 0 and not self.overview:
@@ -600,7 +644,10 @@ class Panel:
         self._add_link(self._INSET_LINK_Y)
         self._add_thrust(k, self._INSET_LINK_Y)
         if self.options.show_paths:
-            self._add_rings(k, self._INSET_RING_Y, _CIRCLE_INSET)
+            if self.batched_lines:
+                self._add_lines(k, None, None, self._INSET_RING_Y, _CIRCLE_INSET)
+            else:
+                self._add_rings(k, self._INSET_RING_Y, _CIRCLE_INSET)
         self._render_in_rect()
 
     def _add_geom(self, kind, rgba, size, pos, mat=None):
@@ -680,9 +727,52 @@ class Panel:
                 for i in range(ring.shape[0] - 1):
                     self._add_line(rgba, self.line_w, ring[i], ring[i + 1])
 
-    def _toward_camera(self, points: np.ndarray, dist: float) -> np.ndarray:
-        """Points [..., 3] moved dist [m] towards the scene's camera along their rays (same
-        pixels)."""
+    def _add_lines(self, k: int, lines, trail, ring_dist: float, circle: np.ndarray) -> None:
+        """The lines of frame k as ``_add_paths`` (lines: a ``_Lines`` or None, then the
+        flown trail: a ``_Path`` or None) and ``_add_rings`` (ring_dist, circle) add them,
+        in the same order and with the same numbers: every point moved towards the camera
+        in one pass, then one geom per segment."""
+        pts, dist, start, width, rgba = [], [], [], [], []
+        n = 0
+        if lines is not None and lines.start.size:
+            pts, dist, start = [lines.points], [lines.dist], [lines.start]
+            width, rgba = [lines.width], list(lines.rgba)
+            n = lines.points.shape[0]
+        if trail is not None:  # up to the current time, then to the drone
+            j = int(np.searchsorted(trail.times, self.times[k], side="right"))
+            if j:
+                pts += [trail.points[:j], self.drone_at[k : k + 1]]
+                dist.append(np.full((j + 1, 1), trail.dist))
+                start.append(n + np.arange(j))
+                width.append(np.full(j, trail.width))
+                rgba += [trail.rgba] * j
+                n += j + 1
+        m = circle.shape[0]
+        for centres, colour, radius in self.rings:
+            pts.append(centres[k] + radius * circle)
+            dist.append(np.full((m, 1), ring_dist))
+            start.append(n + np.arange(m - 1))
+            width.append(np.full(m - 1, self.line_w))
+            rgba += [colour] * (m - 1)
+            n += m
+        if not rgba:
+            return
+        moved = self._toward_camera(np.concatenate(pts), np.concatenate(dist))
+        start = np.concatenate(start)
+        a, b, w = moved[start], moved[start + 1], np.concatenate(width).tolist()
+        mujoco, scene = self.mj, self.scene
+        init, connect, line = mujoco.mjv_initGeom, mujoco.mjv_connector, mujoco.mjtGeom.mjGEOM_LINE
+        geoms, first = scene.geoms, scene.ngeom
+        count = min(len(rgba), scene.maxgeom - first)  # a full scene: the rest left out
+        for i in range(count):
+            g = geoms[first + i]
+            init(g, line, _ZERO3, _ZERO3, _EYE9, rgba[i])
+            connect(g, line, w[i], a[i], b[i])
+        scene.ngeom = first + count
+
+    def _toward_camera(self, points: np.ndarray, dist) -> np.ndarray:
+        """Points [..., 3] moved dist [m] (a number, or one per point [..., 1]) towards the
+        scene's camera along their rays (same pixels)."""
         ray = points - self.eye
         depth = np.linalg.norm(ray, axis=-1, keepdims=True)
         return self.eye + ray * (1.0 - dist / depth)
