@@ -226,6 +226,7 @@ class Canvas:
             vis.global_.offwidth, vis.global_.offheight, vis.quality.offsamples = saved
         self.rect = mujoco.MjrRect(0, 0, width, height)
         self.buf = np.empty((height, width, 3), np.uint8)
+        self._widths: dict[str, int] = {}  # text_width of the texts met so far
 
     def make_current(self) -> None:
         """Make this canvas's GL context the calling thread's current one."""
@@ -242,8 +243,14 @@ class Canvas:
         return self.buf[::-1].copy()
 
     def text_width(self, text: str) -> int:
-        widths = self.con.charWidth
-        return int(sum(widths[ord(c)] if ord(c) < len(widths) else widths[63] for c in text))
+        """Width [px] of text in the normal font (cached per text)."""
+        found = self._widths.get(text)
+        if found is None:
+            widths = self.con.charWidth
+            found = int(sum(widths[ord(c)] if ord(c) < len(widths) else widths[63] for c in text))
+            if len(self._widths) < 4096:
+                self._widths[text] = found
+        return found
 
     def close(self) -> None:
         if self.gl is not None:

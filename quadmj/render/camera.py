@@ -95,11 +95,13 @@ def scene_camera(scene):
 
 
 def camera_axes(glcam) -> np.ndarray:
-    """[3, 3] rotation whose columns are the camera's right, up and back axes (world)."""
-    forward = np.asarray(glcam.forward, float)
-    up = np.asarray(glcam.up, float)
-    right = np.cross(forward, up)
-    return np.column_stack([right, up, -forward])
+    """[3, 3] rotation whose columns are the camera's right, up and back axes (world):
+    right = forward x up, in float math (the products and differences ``np.cross`` makes,
+    without its cost on 3-vectors, ~80 us)."""
+    f0, f1, f2 = (float(v) for v in glcam.forward)
+    u0, u1, u2 = (float(v) for v in glcam.up)
+    right = (f1 * u2 - f2 * u1, f2 * u0 - f0 * u2, f0 * u1 - f1 * u0)
+    return np.array([[right[0], u0, -f0], [right[1], u1, -f1], [right[2], u2, -f2]])
 
 
 def half_height(glcam, depth: float) -> float:

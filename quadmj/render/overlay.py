@@ -39,6 +39,7 @@ class Overlay:
         ch = canvas.con.charHeight
         self.pad, self.gap, self.lead = max(2, ch // 3), max(4, ch // 2), max(1, ch // 6)
         self.glyphs: Glyphs | None = None
+        self._legend_ops: list[tuple] | None = None  # the legend's layout: the same each frame
 
     def legend_width(self) -> int:
         """Width [px] of the legend box: padding, a swatch, a gap and the longest name."""
@@ -54,7 +55,9 @@ class Overlay:
         ("rect", (left, bottom, w, h), rgb) opaque; pixels from the bottom left."""
         ops = self._box(list(rows), top=True)
         if self.legend:
-            ops += self._box([(name, None) for name, _ in self.legend], top=False)
+            if self._legend_ops is None:
+                self._legend_ops = self._box([(name, None) for name, _ in self.legend], top=False)
+            ops += self._legend_ops
         return ops
 
     def _box(self, rows: list[tuple[str, str | None]], *, top: bool) -> list[tuple]:

@@ -594,7 +594,8 @@ class Panel:
         link = np.stack([data.xanchor[twin.joint_ids[2]], data.xipos[twin.load_body]])
         h = half_height(self.glcam, self.camera.distance)
         w = h * self.options.width / self.options.height
-        right, up = camera_axes(self.glcam)[:, 0], camera_axes(self.glcam)[:, 1]
+        axes = camera_axes(self.glcam)
+        right, up = axes[:, 0], axes[:, 1]
         centre = np.array(self.camera.lookat)
         corners = [(-1, -1), (1, -1), (1, 1), (-1, 1), (-1, -1)]
         box = np.array([centre + sx * w * right + sy * h * up for sx, sy in corners])
