@@ -287,6 +287,28 @@ def test_interrupted_write_leaves_no_file(tmp_path, exc):
     assert list(tmp_path.iterdir()) == []  # neither the video nor its .partial file
 
 
+def test_threaded_write_gives_the_file_of_the_plain_write(tmp_path):
+    """``fresh=True`` (a thread writes each frame to ffmpeg while the next is made) encodes
+    the same frames in the same order: the same file, byte for byte."""
+    plain = render.write_video(tmp_path / "plain.mp4", synthetic_frames(40), fps=12.0)
+    threaded = render.write_video(
+        tmp_path / "threaded.mp4", synthetic_frames(40), fps=12.0, fresh=True
+    )
+    assert render.probe_video(threaded)["frames"] == 40
+    assert threaded.read_bytes() == plain.read_bytes()
+
+
+@pytest.mark.parametrize("exc", [KeyboardInterrupt, RuntimeError])
+def test_interrupted_threaded_write_leaves_no_file(tmp_path, exc):
+    def frames():
+        yield from synthetic_frames(5)
+        raise exc("stop")
+
+    with pytest.raises(exc):
+        render.write_video(tmp_path / "cut.mp4", frames(), fps=10.0, fresh=True)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_interrupted_write_keeps_the_previous_video(tmp_path):
     old = render.write_video(tmp_path / "v.mp4", synthetic_frames(3), fps=10.0)
     before = old.read_bytes()
@@ -654,7 +676,7 @@ def test_side_by_side_panels_each_get_their_own_inset(tmp_path, monkeypatch):
     opts = render.VideoOptions(width=320, height=240, fps=10.0)
     frames: list[np.ndarray] = []
 
-    def capture(path, frame_iter, *, fps=None, options=None):
+    def capture(path, frame_iter, *, fps=None, options=None, fresh=False):
         frames.extend(frame_iter)
         return path
 
@@ -761,3 +783,15 @@ def test_thrust_arrows_grow_with_the_thrust():
 
     none = len(colour_pixels(next(iter(render.render_frames(x, t=t, options=opts))), orange))
     assert none + 20 < arrow_pixels(0.1) < arrow_pixels(0.3)  # the drone has some orange too
+
+
+@pytest.mark.parametrize("fresh", [False, True])
+def test_a_failing_encoder_is_one_error_and_no_file(tmp_path, monkeypatch, fresh):
+    """ffmpeg stops at once (an unknown option): the writes meet a broken pipe, threaded
+    or not, and the error says what ffmpeg said; nothing is left behind."""
+    monkeypatch.setattr(render_video_module, "_encoder_args", lambda *a: ["-no-such-option", "1"])
+    with pytest.raises(backend.RenderUnavailable, match="video encoding failed"):
+        render.write_video(
+            tmp_path / "bad.mp4", synthetic_frames(200, h=240, w=320), fps=10.0, fresh=fresh
+        )
+    assert list(tmp_path.iterdir()) == []

@@ -370,3 +370,37 @@ def test_a_longer_link_widens_the_follow_view():
         pts = pixels_like(img, rgb)
         assert len(pts) > 3
         assert pts[:, 0].min() > 48 and pts[:, 0].max() < 480 - 48
+
+
+@pytest.mark.gl
+@requires_gl
+@pytest.mark.parametrize("camera_name", ["follow", "side"])
+def test_batched_lines_make_the_frames_of_the_path_by_path_code(twin_model, camera_name):
+    """``Panel.batched_lines`` (all lines of a frame moved towards the camera in one pass,
+    one loop of geoms) against the path-by-path code it replaces (``_add_paths``,
+    ``_add_rings``): the same pixels, with the grid, both desired paths, the flown trail,
+    the rings, the thrust arrows and the inset (the overview under the follow view, the
+    close-up with its rings under a model camera), over a moving flight."""
+    t = np.arange(0.0, 2.0 + 1e-9, 0.01)
+    x = np.zeros((t.size, 8))
+    x[:, 0], x[:, 1], x[:, 2] = 0.6 * t, 0.3 * t, 0.2 * np.sin(3 * t)
+    x_ref, x_opt = x.copy(), x.copy()
+    x_ref[:, :2] += (0.05, 0.02)
+    x_opt[:, :2] += (0.02, -0.01)
+    u = np.tile([0.66, 0.05], (t.size - 1, 1))
+    u[::7, 1] = 0.66  # a rotor at 0 now and then: drawn red
+    labels = {"controller": "LQR", "verdict": "tracked"}
+    opts = render.VideoOptions(width=W, height=H, fps=5.0, camera=camera_name)
+    panels = [
+        scene.Panel(twin_model, x, t, x_ref, x_opt, labels, opts, u=u, rotor_max=1.0)
+        for _ in range(2)
+    ]
+    panels[1].batched_lines = False
+    try:
+        for k in range(panels[0].nframes):
+            new, old = (p.frame(k) for p in panels)
+            np.testing.assert_array_equal(new, old)
+        assert panels[0].scene.ngeom == panels[1].scene.ngeom
+    finally:
+        for p in panels:
+            p.close()

@@ -130,7 +130,7 @@ def render_video(
     )
     if progress is not None:
         frames = _with_progress(frames, _frame_count(t, options), progress)
-    return write_video(path, frames, fps=options.fps, options=options)
+    return write_video(path, frames, fps=options.fps, options=options, fresh=True)
 
 
 _RUN_KEYS = ("x", "t", "x_ref", "x_opt", "u", "rotor_max", "labels", "model")
@@ -183,4 +183,4 @@ def render_side_by_side(
     frames = _panel_frames(specs, options)
     if progress is not None:
         frames = _with_progress(frames, _count_frames(specs, options), progress)
-    return write_video(path, frames, fps=options.fps, options=options)
+    return write_video(path, frames, fps=options.fps, options=options, fresh=True)

@@ -273,10 +273,9 @@ class Panel:
         self.line_w = max(1.0, round(5.0 * options.width / 640.0) / 2)  # 2.5 px at 640
         self.paths = self._build_paths() if options.show_paths else []
         self.grid_lines = self._build_grid() if options.show_paths and options.grid else []
-        # What ``_add_lines`` draws per frame: the grid and the desired paths joined once,
-        # the flown trail, and the target rings' centres (world [frames, 3]).
-        self.static_lines = _Lines.of(self.grid_lines + self.paths[:-1])
-        self.trail = self.paths[-1] if self.paths else None
+        # What ``_add_lines`` draws per frame: the target rings' centres (world [frames,
+        # 3]); the grid and desired paths joined once (``_joined_lines``).
+        self._joined: tuple | None = None
         self.drone_at = self._world(self.xs, False)
         rings = ((self.xs_ref, _RGBA_REF, 0.045), (self.xs_opt, _RGBA_OPT, 0.03))
         self.rings = [(self._world(xs, False), c, r) for xs, c, r in rings if xs is not None]
@@ -511,7 +510,7 @@ class Panel:
         self._add_link(self._LINK_Y)
         if self.options.show_paths:
             if self.batched_lines:
-                self._add_lines(k, self.static_lines, self.trail, self._RING_Y, _CIRCLE)
+                self._add_lines(k, *self._joined_lines(), self._RING_Y, _CIRCLE)
             else:
                 if self.options.grid:
                     self._add_paths(k, self.grid_lines)
@@ -727,6 +726,16 @@ class Panel:
                 ring = self._toward_camera(centre + radius * circle, dist)
                 for i in range(ring.shape[0] - 1):
                     self._add_line(rgba, self.line_w, ring[i], ring[i + 1])
+
+    def _joined_lines(self) -> tuple[_Lines, _Path | None]:
+        """The grid and the desired paths as one ``_Lines`` (made again when
+        ``grid_lines`` or ``paths`` is replaced), and the flown trail (the last path)."""
+        grid, paths = self.grid_lines, self.paths
+        if self._joined is None or self._joined[0] is not grid or self._joined[1] is not paths:
+            static = [p for p in grid + paths if p.times is None]
+            trail = next((p for p in paths if p.times is not None), None)
+            self._joined = (grid, paths, _Lines.of(static), trail)
+        return self._joined[2], self._joined[3]
 
     def _add_lines(self, k: int, lines, trail, ring_dist: float, circle: np.ndarray) -> None:
         """The lines of frame k as ``_add_paths`` (lines: a ``_Lines`` or None, then the

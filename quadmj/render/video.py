@@ -11,10 +11,12 @@ from __future__ import annotations
 import contextlib
 import os
 import pathlib
+import queue
 import re
 import shutil
 import subprocess
 import sys
+import threading
 from collections.abc import Iterable
 from typing import Any
 
@@ -109,6 +111,7 @@ def write_video(
     *,
     fps: float | None = None,
     options: VideoOptions = VideoOptions(),
+    fresh: bool = False,
 ) -> pathlib.Path:
     """Encode frames [H, W, 3] uint8 to an H.264 (yuv420p) MP4 at path, atomically.
 
@@ -117,6 +120,8 @@ def write_video(
     frames render) writing a temporary file beside path (``quadmj.io.atomic_path``), which
     replaces path only once ffmpeg has finished: on any error or KeyboardInterrupt ffmpeg is
     stopped, the temporary file deleted and the exception re-raised. Returns the final path.
+    fresh: every frame is a new array that nobody changes once it is yielded (as quadmj's
+    renderers make them): then a thread writes each one to the pipe while the next renders.
     """
     options = check_options(options)
     fps = options.fps if fps is None else fps
@@ -131,7 +136,7 @@ def write_video(
         first = _check_frame(first)
         h, w = first.shape[:2]
         with atomic_path(final, ".mp4") as tmp:
-            _encode(tmp, first, iterator, fps=float(fps), options=options)
+            _encode(tmp, first, iterator, fps=float(fps), options=options, fresh=fresh)
     except BaseException:
         close = getattr(iterator, "close", None)
         if close is not None:  # release the renderer of a generator we were given
@@ -141,7 +146,9 @@ def write_video(
     return final
 
 
-def _encode(tmp: pathlib.Path, first: np.ndarray, rest, *, fps: float, options) -> None:
+def _encode(
+    tmp: pathlib.Path, first: np.ndarray, rest, *, fps: float, options, fresh: bool = False
+) -> None:
     """Run ffmpeg on raw RGB frames from a pipe into tmp (MP4, H.264, yuv420p)."""
     h, w = first.shape[:2]
     cmd = [
@@ -175,15 +182,17 @@ def _encode(tmp: pathlib.Path, first: np.ndarray, rest, *, fps: float, options) 
     try:
         _widen_pipe(proc.stdin, first.nbytes)
         try:
-            proc.stdin.write(_raw(first))
-            for frame in rest:
-                frame = np.asarray(frame)
-                if frame.shape != first.shape or frame.dtype != np.uint8:
-                    raise ValueError(
-                        f"frame sizes do not match: {frame.dtype} {frame.shape} after "
-                        f"{first.dtype} {first.shape}"
-                    )
-                proc.stdin.write(_raw(frame))
+            with _Writer(proc.stdin, fresh) as write:
+                write(first)
+                for frame in rest:
+                    frame = np.asarray(frame)
+                    if frame.shape != first.shape or frame.dtype != np.uint8:
+                        raise ValueError(
+                            f"frame sizes do not match: {frame.dtype} {frame.shape} after "
+                            f"{first.dtype} {first.shape}"
+                        )
+                    if not write(frame):
+                        break
             proc.stdin.close()
         except BrokenPipeError:
             pass  # ffmpeg stopped: its return code and message below say why
@@ -201,6 +210,49 @@ def _encode(tmp: pathlib.Path, first: np.ndarray, rest, *, fps: float, options) 
         with contextlib.suppress(OSError):
             proc.stdin.close()
         proc.stderr.close()
+
+
+class _Writer:
+    """Frames to a pipe: written at once, or (threaded) queued for a thread that writes
+    them while the caller makes the next (at most two waiting). Calling it returns False
+    once the pipe broke (the reader stopped); leaving the block waits for the writes and
+    raises what the thread met (BrokenPipeError included)."""
+
+    def __init__(self, pipe, threaded: bool) -> None:
+        self.pipe, self.error = pipe, None
+        self.queue: queue.Queue | None = queue.Queue(maxsize=2) if threaded else None
+        self.thread = None
+        if threaded:
+            self.thread = threading.Thread(target=self._run, name="quadmj-video-writer")
+            self.thread.daemon = True
+            self.thread.start()
+
+    def _run(self) -> None:
+        while (frame := self.queue.get()) is not None:
+            if self.error is None:
+                try:
+                    self.pipe.write(_raw(frame))
+                except BaseException as exc:  # kept for the caller; the queue still drains
+                    self.error = exc
+
+    def __call__(self, frame: np.ndarray) -> bool:
+        if self.queue is None:
+            self.pipe.write(_raw(frame))
+            return True
+        if self.error is not None:
+            return False
+        self.queue.put(frame)
+        return True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.thread is not None:
+            self.queue.put(None)
+            self.thread.join()
+            if self.error is not None and exc[0] is None:
+                raise self.error
 
 
 # ----------------------------------------------------------------------------------------
