@@ -375,12 +375,14 @@ def test_a_longer_link_widens_the_follow_view():
 @pytest.mark.gl
 @requires_gl
 @pytest.mark.parametrize("camera_name", ["follow", "side"])
-def test_batched_lines_make_the_frames_of_the_path_by_path_code(twin_model, camera_name):
-    """``Panel.batched_lines`` (all lines of a frame moved towards the camera in one pass,
-    one loop of geoms) against the path-by-path code it replaces (``_add_paths``,
-    ``_add_rings``): the same pixels, with the grid, both desired paths, the flown trail,
-    the rings, the thrust arrows and the inset (the overview under the follow view, the
-    close-up with its rings under a model camera), over a moving flight."""
+def test_batched_pipelined_frames_are_those_of_the_path_by_path_code(twin_model, camera_name):
+    """``Panel.frames`` with ``batched_lines`` (all lines of a frame moved towards the camera
+    in one pass, one loop of geoms; frame k + 1 drawn while frame k is painted) against
+    ``Panel.frame(k)`` with the path-by-path code it replaces (``_add_paths``,
+    ``_add_rings``), frame by frame: the same pixels, with the grid, both desired paths,
+    the flown trail, the rings, the thrust arrows and the inset (the overview under the
+    follow view, the close-up with its rings under a model camera), over a moving flight
+    and two frames held at its end."""
     t = np.arange(0.0, 2.0 + 1e-9, 0.01)
     x = np.zeros((t.size, 8))
     x[:, 0], x[:, 1], x[:, 2] = 0.6 * t, 0.3 * t, 0.2 * np.sin(3 * t)
@@ -397,9 +399,13 @@ def test_batched_lines_make_the_frames_of_the_path_by_path_code(twin_model, came
     ]
     panels[1].batched_lines = False
     try:
-        for k in range(panels[0].nframes):
-            new, old = (p.frame(k) for p in panels)
-            np.testing.assert_array_equal(new, old)
+        old = [panels[1].frame(k) for k in range(panels[1].nframes + 2)]  # 2 held at the end
+        assert scene.Panel.batched_lines
+        # frames(): the pipelined frames (frame k + 1 drawn while frame k is painted)
+        new = list(panels[0].frames(panels[0].nframes + 2))
+        assert len(new) == len(old) == 13
+        for a, b in zip(new, old):
+            np.testing.assert_array_equal(a, b)
         assert panels[0].scene.ngeom == panels[1].scene.ngeom
     finally:
         for p in panels:

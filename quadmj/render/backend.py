@@ -237,8 +237,16 @@ class Canvas:
         self.gl.make_current()
         self.mj.mjr_render(self.rect, scene, self.con)
 
+    def flush(self) -> None:
+        """Start drawing what was asked so far without waiting for it (``glFlush``): a
+        software rasterizer then draws in its threads while Python goes on."""
+        from OpenGL import GL
+
+        GL.glFlush()
+
     def read(self) -> np.ndarray:
         """The frame [H, W, 3] uint8, top row first (a new array)."""
+        self.gl.make_current()
         self.mj.mjr_readPixels(self.buf, None, self.rect, self.con)
         return self.buf[::-1].copy()
 

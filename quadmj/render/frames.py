@@ -72,8 +72,7 @@ def _panel_frames(specs: Sequence[tuple], options: VideoOptions) -> Iterator[np.
         for model, x, t, x_ref, x_opt, labels, u, rotor_max in specs:
             panels.append(Panel(model, x, t, x_ref, x_opt, labels, options, u, rotor_max))
         total = max(p.nframes for p in panels)
-        for k in range(total):
-            imgs = [p.frame(k) for p in panels]
+        for imgs in zip(*(p.frames(total) for p in panels)):
             yield imgs[0] if len(imgs) == 1 else np.concatenate(imgs, axis=1)
     finally:
         for p in panels:

@@ -128,8 +128,7 @@ class Overlay:
         image [H, W, 3] uint8 (top row first) in place: the boxes blended as GL blends them
         (to 1 level of 255), the glyphs as MuJoCo draws them. The glyphs are rendered with
         the canvas at the first call: after a frame was read, before the next is drawn."""
-        if self.glyphs is None:
-            self.glyphs = Glyphs(self.canvas)
+        self.make_glyphs()
         gl = image[::-1]  # rows from the bottom, as GL counts them
         for op in ops:
             if op[0] == "text":
@@ -143,6 +142,12 @@ class Overlay:
                     part[..., c] = lut[c][part[..., c]]
             else:
                 part[:] = np.rint(np.asarray(op[2]) * 255).astype(np.uint8)
+
+    def make_glyphs(self) -> None:
+        """Render the glyphs ``composite`` copies (once), drawing over the canvas: call it
+        after a frame was read and before the next is drawn."""
+        if self.glyphs is None:
+            self.glyphs = Glyphs(self.canvas)
 
     def _text(self, box, text: str, x: int, y: int, rgb) -> None:
         """Text whose lower left corner is pixel (x, y) (origin bottom left), box the viewport."""

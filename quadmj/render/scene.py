@@ -20,6 +20,7 @@ is drawn red in that frame.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -497,8 +498,26 @@ class Panel:
 
     def frame(self, k: int) -> np.ndarray:
         """Frame [H, W, 3] uint8 number k (k past the end holds the last frame's state)."""
+        return self._paint(*self._read(self._draw(min(k, self.nframes - 1))))
+
+    def frames(self, count: int | None = None) -> Iterator[np.ndarray]:
+        """Frames 0 .. count - 1 (default ``nframes``; past the end the last one held), the
+        pixels of ``frame(k)``, pipelined: frame k + 1 is drawn (by the GL's threads) while
+        Python paints frame k's overlay and overview and the caller takes it."""
+        count = self.nframes if count is None else count
+        if count <= 0:
+            return
+        pending = self._draw(0)
+        for k in range(count):
+            read = self._read(pending)
+            if k + 1 < count:
+                pending = self._draw(min(k + 1, self.nframes - 1))
+            yield self._paint(*read)
+
+    def _draw(self, k: int) -> tuple:
+        """Frame k asked of the GL (the scene, the inset, the overlay when in GL) and
+        started (``Canvas.flush``); returns what ``_read`` needs."""
         mujoco = self.mj
-        k = min(k, self.nframes - 1)
         self.twin.set_state(self.data, self.xs[k])
         mujoco.mj_forward(self.model, self.data)
         if self.follow:
@@ -527,11 +546,27 @@ class Panel:
             in_gl = in_gl or not self.overlay.can_composite(ops)
             if in_gl:
                 self.overlay.draw(rows, ops)
+        self.canvas.flush()
+        return k, ops, in_gl
+
+    def _read(self, pending: tuple) -> tuple:
+        """The pixels of a ``_draw`` (waiting for the GL) and what ``_paint`` needs of
+        frame k's state (read now: the next ``_draw`` changes it)."""
+        k, ops, in_gl = pending
         image = self.canvas.read()
-        if ops is not None and not in_gl:
+        composite = ops is not None and not in_gl
+        if composite:
+            self.overlay.make_glyphs()  # before the next frame is drawn
+        lines = self._overview_lines() if self.inset_cam >= 0 and self.overview else None
+        return image, k, ops if composite else None, lines
+
+    def _paint(self, image: np.ndarray, k: int, ops, lines) -> np.ndarray:
+        """The overlay (ops: its layout, when painted by numpy) and the overview (lines:
+        its ``_overview_lines``) into frame k's image; returns image."""
+        if ops is not None:
             self.overlay.composite(image, ops)
-        if self.inset_cam >= 0 and self.overview:
-            self.overview_pixels.draw(image, k, self._overview_lines())
+        if lines is not None:
+            self.overview_pixels.draw(image, k, lines)
         return image
 
     def _overlay_rows(self, k: int) -> list[tuple[str, str]]:
