@@ -524,8 +524,6 @@ class Panel:
             self.camera.lookat[:] = self.lookat[k]
         self._update_scene(self.camera, mujoco.mjtCatBit.mjCAT_ALL)
         self._mark_rotors(k)
-        if self.backdrop_rgba is not None:
-            self._add_backdrop(self.backdrop_rgba)
         self._add_link(self._LINK_Y)
         if self.options.show_paths:
             if self.batched_lines:
@@ -536,6 +534,8 @@ class Panel:
                 self._add_paths(k, self.paths)
                 self._add_rings(k, self._RING_Y, _CIRCLE)
         self._add_thrust(k, self._LINK_Y)
+        if self.backdrop_rgba is not None:  # last: the depth test skips what covers it
+            self._add_backdrop(self.backdrop_rgba)
         self.canvas.render(self.scene)
         if self.inset_cam >= 0 and not self.overview:
             self._render_inset(k)
