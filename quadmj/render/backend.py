@@ -193,6 +193,10 @@ def font_scale(height: int) -> int:
     return 250
 
 
+def _no_flush() -> None:
+    """``Canvas.flush`` without PyOpenGL: nothing."""
+
+
 class Canvas:
     """An offscreen OpenGL canvas of one size: a GL context and a MuJoCo render context.
 
@@ -227,6 +231,7 @@ class Canvas:
         self.rect = mujoco.MjrRect(0, 0, width, height)
         self.buf = np.empty((height, width, 3), np.uint8)
         self._widths: dict[str, int] = {}  # text_width of the texts met so far
+        self._gl_flush = None  # glFlush, looked up at the first flush
 
     def make_current(self) -> None:
         """Make this canvas's GL context the calling thread's current one."""
@@ -239,10 +244,16 @@ class Canvas:
 
     def flush(self) -> None:
         """Start drawing what was asked so far without waiting for it (``glFlush``): a
-        software rasterizer then draws in its threads while Python goes on."""
-        from OpenGL import GL
+        software rasterizer then draws in its threads while Python goes on. Without
+        PyOpenGL's GL (which MuJoCo's GL contexts use) nothing: ``read`` waits anyway."""
+        if self._gl_flush is None:
+            try:
+                from OpenGL import GL
 
-        GL.glFlush()
+                self._gl_flush = GL.glFlush
+            except Exception:  # no PyOpenGL for this platform: reading still works
+                self._gl_flush = _no_flush
+        self._gl_flush()
 
     def read(self) -> np.ndarray:
         """The frame [H, W, 3] uint8, top row first (a new array)."""
