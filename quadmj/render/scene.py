@@ -11,7 +11,8 @@ close-up inset (``VideoOptions.inset``: the drone and load from the model's ``tr
 camera in a bordered rectangle at the bottom) in the same GL pass. Then, into the frame
 read back, the overlay (``quadmj.render.overlay``) and, under the follow view, the
 overview inset (``quadmj.render.overview``). Whatever is drawn in the scene is placed
-with MuJoCo's camera of that picture (``camera.scene_camera``).
+with MuJoCo's camera of that picture (``camera.scene_camera``). ``Panel.frames`` makes the
+frames in order, pipelined: frame k + 1 is drawn by the GL while frame k is painted.
 With the applied inputs u and the rotor limit, a rotor whose thrust
 (Fl, Fr) = ((Fs - Fd) / 2, (Fs + Fd) / 2) is within 1e-6 N of 0 or of the limit (or beyond)
 is drawn red in that frame.
