@@ -193,6 +193,10 @@ def font_scale(height: int) -> int:
     return 250
 
 
+def _no_flush() -> None:
+    """``Canvas.flush`` without PyOpenGL: nothing."""
+
+
 class Canvas:
     """An offscreen OpenGL canvas of one size: a GL context and a MuJoCo render context.
 
@@ -226,6 +230,8 @@ class Canvas:
             vis.global_.offwidth, vis.global_.offheight, vis.quality.offsamples = saved
         self.rect = mujoco.MjrRect(0, 0, width, height)
         self.buf = np.empty((height, width, 3), np.uint8)
+        self._widths: dict[str, int] = {}  # text_width of the texts met so far
+        self._gl_flush = None  # glFlush, looked up at the first flush
 
     def make_current(self) -> None:
         """Make this canvas's GL context the calling thread's current one."""
@@ -236,14 +242,34 @@ class Canvas:
         self.gl.make_current()
         self.mj.mjr_render(self.rect, scene, self.con)
 
+    def flush(self) -> None:
+        """Start drawing what was asked so far without waiting for it (``glFlush``): a
+        software rasterizer then draws in its threads while Python goes on. Without
+        PyOpenGL's GL (which MuJoCo's GL contexts use) nothing: ``read`` waits anyway."""
+        if self._gl_flush is None:
+            try:
+                from OpenGL import GL
+
+                self._gl_flush = GL.glFlush
+            except Exception:  # no PyOpenGL for this platform: reading still works
+                self._gl_flush = _no_flush
+        self._gl_flush()
+
     def read(self) -> np.ndarray:
         """The frame [H, W, 3] uint8, top row first (a new array)."""
+        self.gl.make_current()
         self.mj.mjr_readPixels(self.buf, None, self.rect, self.con)
         return self.buf[::-1].copy()
 
     def text_width(self, text: str) -> int:
-        widths = self.con.charWidth
-        return int(sum(widths[ord(c)] if ord(c) < len(widths) else widths[63] for c in text))
+        """Width [px] of text in the normal font (cached per text)."""
+        found = self._widths.get(text)
+        if found is None:
+            widths = self.con.charWidth
+            found = int(sum(widths[ord(c)] if ord(c) < len(widths) else widths[63] for c in text))
+            if len(self._widths) < 4096:
+                self._widths[text] = found
+        return found
 
     def close(self) -> None:
         if self.gl is not None:

@@ -72,8 +72,7 @@ def _panel_frames(specs: Sequence[tuple], options: VideoOptions) -> Iterator[np.
         for model, x, t, x_ref, x_opt, labels, u, rotor_max in specs:
             panels.append(Panel(model, x, t, x_ref, x_opt, labels, options, u, rotor_max))
         total = max(p.nframes for p in panels)
-        for k in range(total):
-            imgs = [p.frame(k) for p in panels]
+        for imgs in zip(*(p.frames(total) for p in panels)):
             yield imgs[0] if len(imgs) == 1 else np.concatenate(imgs, axis=1)
     finally:
         for p in panels:
@@ -130,7 +129,7 @@ def render_video(
     )
     if progress is not None:
         frames = _with_progress(frames, _frame_count(t, options), progress)
-    return write_video(path, frames, fps=options.fps, options=options)
+    return write_video(path, frames, fps=options.fps, options=options, fresh=True)
 
 
 _RUN_KEYS = ("x", "t", "x_ref", "x_opt", "u", "rotor_max", "labels", "model")
@@ -183,4 +182,4 @@ def render_side_by_side(
     frames = _panel_frames(specs, options)
     if progress is not None:
         frames = _with_progress(frames, _count_frames(specs, options), progress)
-    return write_video(path, frames, fps=options.fps, options=options)
+    return write_video(path, frames, fps=options.fps, options=options, fresh=True)
