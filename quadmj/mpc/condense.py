@@ -203,6 +203,17 @@ class Condenser:
 
 
 @numba.njit(cache=True)
+def _symmetrize(H):  # pragma: no cover - compiled
+    """H [n, n] := (H + H') / 2, in place."""
+    n = H.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            h = 0.5 * (H[i, j] + H[j, i])
+            H[i, j] = h
+            H[j, i] = h
+
+
+@numba.njit(cache=True)
 def _rebuild(Gam, H, A, Bt, Q, P_N, Rt, t):  # pragma: no cover - compiled
     """In place: Gam, H of step t from scratch (``Condenser``); P_N = P_{t+N}.
     Gam_{k,k-1} = B~_{t+k-1}, Gam_{kj} = A_{t+k-1} Gam_{k-1,j}; H = blkdiag(R~) +
@@ -242,11 +253,7 @@ def _rebuild(Gam, H, A, Bt, Q, P_N, Rt, t):  # pragma: no cover - compiled
                 for m in range(ne):
                     acc += Gam[k, m, i] * WG[m, j]
                 H[i, j] += acc
-    for i in range(nv):
-        for j in range(i + 1, nv):
-            h = 0.5 * (H[i, j] + H[j, i])
-            H[i, j] = h
-            H[j, i] = h
+    _symmetrize(H)
 
 
 @numba.njit(cache=True)
@@ -287,11 +294,7 @@ def _shift_step(Gam, H, U, A_E, Bt_E, D, P_E1, Rt):  # pragma: no cover - compil
     for i in range(nu):
         for j in range(nu):
             H[nv - nu + i, nv - nu + j] += Rt[i, j]
-    for i in range(nv):
-        for j in range(i + 1, nv):
-            h = 0.5 * (H[i, j] + H[j, i])
-            H[i, j] = h
-            H[j, i] = h
+    _symmetrize(H)
 
 
 @numba.njit(cache=True)
