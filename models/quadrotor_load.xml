@@ -49,7 +49,9 @@
   <worldbody>
     <light name="key" pos="1 -3 4" dir="0 0.6 -0.8" directional="true" castshadow="true"
            diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1"/>
-    <geom name="floor" type="plane" pos="1 0 -0.6" size="6 3 0.05" material="floor"/>
+    <!-- A plane's third size is only its render subdivision [m]: 1 m draws 72 quads instead of
+         28800 at 0.05 m, the same pixels (lights are directional) for ~1 ms less per frame. -->
+    <geom name="floor" type="plane" pos="1 0 -0.6" size="6 3 1" material="floor"/>
     <!-- Fixed camera that frames the report's flights, (0, 0) -> (2, 1) with the load below. -->
     <camera name="side" pos="1.0 -3.1 0.05" xyaxes="1 0 0 0 -0.09 1" fovy="35"/>
 

@@ -401,7 +401,8 @@ def test_batched_pipelined_frames_are_those_of_the_path_by_path_code(twin_model,
     try:
         old = [panels[1].frame(k) for k in range(panels[1].nframes + 2)]  # 2 held at the end
         assert scene.Panel.batched_lines
-        # frames(): the pipelined frames (frame k + 1 drawn while frame k is painted)
+        # frames(): the pipelined frames (frame k + 1 drawn while frame k is painted and
+        # the scene of frame k + 2 is made)
         new = list(panels[0].frames(panels[0].nframes + 2))
         assert len(new) == len(old) == 13
         for a, b in zip(new, old):
@@ -410,3 +411,27 @@ def test_batched_pipelined_frames_are_those_of_the_path_by_path_code(twin_model,
     finally:
         for p in panels:
             p.close()
+
+
+def test_the_floors_coarse_render_subdivision_draws_the_same_pixels(twin_model):
+    """The shipped floor plane is subdivided into 1 m quads for rendering (its third size;
+    72 quads instead of 28800 at 0.05 m, ~1 ms less per frame): under the model's
+    directional lights the side view's frames match a 0.05 m subdivision to 1 level of 255
+    on a few pixels (rounding at the quads' edges)."""
+    floor = mujoco.mj_name2id(twin_model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    assert twin_model.geom_size[floor, 2] == 1.0
+    fine = load_model()
+    fine.geom_size[floor, 2] = 0.05
+    t = np.arange(0.0, 1.0 + 1e-9, 0.01)
+    x = np.zeros((t.size, 8))
+    x[:, 0], x[:, 1], x[:, 2] = 1.5 * t, 0.5 * t, 0.3 * np.sin(4 * t)
+    opts = render.VideoOptions(width=320, height=240, fps=4.0, camera="side", overlay=False)
+    coarse_frames = list(render.render_frames(x, t=t, model=twin_model, options=opts))
+    fine_frames = list(render.render_frames(x, t=t, model=fine, options=opts))
+    assert len(coarse_frames) == len(fine_frames) == 5
+    for a, b in zip(coarse_frames, fine_frames):
+        diff = np.abs(a.astype(int) - b)
+        assert diff.max() <= 1
+        assert (diff > 0).sum() <= 0.01 * diff[..., 0].size
+        floor_rows = a[-30:, :200]  # the floor, bottom left of the side view (the inset right)
+        assert floor_rows.std() > 0  # the floor's checker is drawn (not a blank frame)

@@ -499,25 +499,32 @@ class Panel:
 
     def frame(self, k: int) -> np.ndarray:
         """Frame [H, W, 3] uint8 number k (k past the end holds the last frame's state)."""
-        return self._paint(*self._read(self._draw(min(k, self.nframes - 1))))
+        return self._paint(*self._read(self._submit(self._prepare(min(k, self.nframes - 1)))))
 
     def frames(self, count: int | None = None) -> Iterator[np.ndarray]:
         """Frames 0 .. count - 1 (default ``nframes``; past the end the last one held), the
-        pixels of ``frame(k)``, pipelined: frame k + 1 is drawn (by the GL's threads) while
-        Python paints frame k's overlay and overview and the caller takes it."""
+        pixels of ``frame(k)``, pipelined: while the GL's threads draw frame k + 1, Python
+        paints frame k's overlay and overview, the caller takes it, and the scene of frame
+        k + 2 is made, so that only the GL submission itself waits for the GL."""
         count = self.nframes if count is None else count
         if count <= 0:
             return
-        pending = self._draw(0)
+        last = self.nframes - 1
+        pending = self._submit(self._prepare(0))
+        ahead = self._prepare(min(1, last)) if count > 1 else None
         for k in range(count):
             read = self._read(pending)
-            if k + 1 < count:
-                pending = self._draw(min(k + 1, self.nframes - 1))
+            if ahead is not None:
+                pending, ahead = self._submit(ahead), None
             yield self._paint(*read)
+            if k + 2 < count:
+                ahead = self._prepare(min(k + 2, last))
 
-    def _draw(self, k: int) -> tuple:
-        """Frame k asked of the GL (the scene, the inset, the overlay when in GL) and
-        started (``Canvas.flush``); returns what ``_read`` needs."""
+    def _prepare(self, k: int) -> tuple:
+        """Frame k's scene (``self.scene``: the model at frame k's state, the paths, the
+        link, the arrows, the backdrop) and what frame k needs of that state later (the
+        overlay's layout, the overview's lines), without the GL; returns what ``_submit``
+        needs. The state is frame k's until the next ``_prepare``."""
         mujoco = self.mj
         self.twin.set_state(self.data, self.xs[k])
         mujoco.mj_forward(self.model, self.data)
@@ -537,28 +544,35 @@ class Panel:
         self._add_thrust(k, self._LINK_Y)
         if self.backdrop_rgba is not None:  # last: the depth test skips what covers it
             self._add_backdrop(self.backdrop_rgba)
-        self.canvas.render(self.scene)
-        if self.inset_cam >= 0 and not self.overview:
-            self._render_inset(k)
-        ops, in_gl = None, self.overlay_in_gl
+        rows = ops = None
+        in_gl = self.overlay_in_gl
         if self.options.overlay:
             rows = self._overlay_rows(k)
             ops = self.overlay.layout(rows)
             in_gl = in_gl or not self.overlay.can_composite(ops)
-            if in_gl:
-                self.overlay.draw(rows, ops)
+        lines = self._overview_lines() if self.inset_cam >= 0 and self.overview else None
+        return k, rows, ops, in_gl, lines
+
+    def _submit(self, prepared: tuple) -> tuple:
+        """Frame k of a ``_prepare`` (the state must still be frame k's) asked of the GL:
+        the scene, the close-up inset, the overlay when in GL; started (``Canvas.flush``)
+        without waiting. Returns what ``_read`` needs."""
+        k, rows, ops, in_gl, lines = prepared
+        self.canvas.render(self.scene)
+        if self.inset_cam >= 0 and not self.overview:
+            self._render_inset(k)
+        if ops is not None and in_gl:
+            self.overlay.draw(rows, ops)
         self.canvas.flush()
-        return k, ops, in_gl
+        return k, ops, in_gl, lines
 
     def _read(self, pending: tuple) -> tuple:
-        """The pixels of a ``_draw`` (waiting for the GL) and what ``_paint`` needs of
-        frame k's state (read now: the next ``_draw`` changes it)."""
-        k, ops, in_gl = pending
+        """The pixels of a ``_submit`` (waiting for the GL) and what ``_paint`` needs."""
+        k, ops, in_gl, lines = pending
         image = self.canvas.read()
         composite = ops is not None and not in_gl
         if composite:
-            self.overlay.make_glyphs()  # before the next frame is drawn
-        lines = self._overview_lines() if self.inset_cam >= 0 and self.overview else None
+            self.overlay.make_glyphs()  # in the GL: before the next frame is submitted
         return image, k, ops if composite else None, lines
 
     def _paint(self, image: np.ndarray, k: int, ops, lines) -> np.ndarray:
