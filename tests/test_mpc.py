@@ -85,7 +85,7 @@ def test_constrained_steps_equal_a_tightly_solved_reference_qp(design, bounds, q
     settings = MPCSettings(bounds=bounds, **SOLVERS[qp], **NO_BUDGET)
     mpc = MPCController(d, settings)
     rotor_max = rotor_limit(d.params)
-    active = 0
+    active = relaxed = 0
     for t, scale in ((0, 1.0), (60, -0.7), (150, 0.5), (300, 1.2)):
         x = res.x[t] + scale * HARD_START
         mpc.reset()
@@ -105,8 +105,10 @@ def test_constrained_steps_equal_a_tightly_solved_reference_qp(design, bounds, q
         else:
             active += np.sum(np.abs(plan_u[:, 1]) > 0.5 - 1e-7)
         active += np.sum(slack > 1e-7)
+        relaxed += np.sum(slack > 1e-7)
         assert mpc.stats["failures"] == []
     assert active > 0  # the test compares constrained solutions
+    assert relaxed > 0  # and soft bounds relaxed: the slack penalty's weights count
 
 
 def test_condensing_recursion_equals_plain_products(design):

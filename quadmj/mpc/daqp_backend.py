@@ -6,9 +6,12 @@ DAQP's general constraints: the rows (k, b) of G V + G0 e_0 in [dx_lo, dx_hi] wh
 is not structurally zero (with Euler steps the bounded positions and angles of e_1 do
 not depend on v_0: those rows are constants of the QP, left out, and only enter the
 reported slack). DAQP's soft constraints (sense 8) relax them with a slack of cost
-w s + s^2 / (2 rho_s); DAQP measures a row's slack after normalizing the row, so each
-row is normalized here (norm n) and given w = rho n, rho_s = 1 / (rho2 n^2): the same
-exact L1 penalty rho s + rho2 s^2 / 2 on the slack s in state units as the sparse QP.
+w s + s^2 / (2 rho_s), per-row weights that DAQP takes in the units of the rows as given
+(it rescales them with its own row normalization): the rows are given in state units
+with w = rho, rho_s = 1 / rho2, the same exact L1 penalty rho s + rho2 s^2 / 2 on the
+slack s in state units as the sparse QP. The weights depend on no step: they are set
+once, at DAQP's setup (setting them per step would refactor DAQP's working set twice
+whenever a soft bound is active).
 
 Each step: the structured condensing recursion (t -> t+1); with unconstrained_check
 (default, tracking weights), the LQR law rolled out over the horizon, which is the QP's
@@ -136,8 +139,10 @@ class DAQPBackend:
         self._sense[L.soft] = SOFT
         self._lo = np.zeros(L.soft.stop)
         self._hi = np.zeros(L.soft.stop)
-        self._rq = np.ones(L.soft.stop)  # reciprocal quadratic soft weights
-        self._w = np.zeros(L.soft.stop)  # linear soft weights
+        self._rq = np.ones(L.soft.stop)  # reciprocal quadratic soft weights (DAQP's rho)
+        self._w = np.zeros(L.soft.stop)  # linear soft weights (DAQP's w)
+        self._rq[L.soft] = 1.0 / p.rho2 if p.rho2 > 0 else 1e30
+        self._w[L.soft] = p.rho
         self._model = None
         self.condenser.at(0)
         self._update_daqp(0, np.zeros(p.ne))  # DAQP's setup, once,
@@ -198,9 +203,8 @@ class DAQPBackend:
         G = np.empty((len(L.rows), L.nv))
         lo, hi = self._lo, self._hi
         _fill_rows(
-            Gam, self._bounded, L.rows, t, p.v_lo, p.v_hi, p.dx_lo, p.dx_hi, ebar_b,
-            p.rho, p.rho2, G, lo, hi, self._rq, self._w,
-        )  # fmt: skip
+            Gam, self._bounded, L.rows, t, p.v_lo, p.v_hi, p.dx_lo, p.dx_hi, ebar_b, G, lo, hi
+        )
         H = H.copy()
         self._keep = (H, f, G)  # the arrays DAQP was given stay alive until the next update
         if self._model is None:
@@ -212,6 +216,7 @@ class DAQPBackend:
             if self.time_limit_ms is not None and np.isfinite(self.time_limit_ms):
                 settings["time_limit"] = 1e-3 * self.time_limit_ms
             self._model.settings = settings
+            self._model.soft_weights(rho_l=self._rq, rho_u=self._rq, w_l=self._w, w_u=self._w)
         else:
             rows = G if len(L.rows) else None  # (DAQP's update rejects an empty A)
             if self._cold or not self.settings.warm_start:  # an empty working set
@@ -219,7 +224,6 @@ class DAQPBackend:
             else:  # DAQP keeps the previous working set
                 self._model.update(H=H, f=f, A=rows, bupper=hi, blower=lo)
         self._cold = False
-        self._model.soft_weights(rho_l=self._rq, rho_u=self._rq, w_l=self._w, w_u=self._w)
 
     def solve(self) -> QPSolution:
         p = self.problem
@@ -286,14 +290,12 @@ def _lqr_plan(A, B, K, t, e0, bounded, S, v_lo, v_hi, dx_lo, dx_hi, du):  # prag
 
 @numba.njit(cache=True)
 def _fill_rows(
-    Gam, bounded, rows, t, v_lo, v_hi, dx_lo, dx_hi, ebar_b, rho, rho2, G, lo, hi, rq, w
+    Gam, bounded, rows, t, v_lo, v_hi, dx_lo, dx_hi, ebar_b, G, lo, hi
 ):  # pragma: no cover
     """DAQP's constraints of step t, in place: the simple bounds v_lo, v_hi [steps, nu]
     of v_0..v_{N-1} in lo, hi [:2N]; each kept soft row r (index (k-1) nb + b of the
-    bounded states of e_1..e_N) normalized: G[r] = Gam[k-1, bounded[b]] / n (n its
-    norm, 1 if below 1e-12), bounds (dx_lo, dx_hi [steps+1, nb] at t+k, less the free
-    response ebar_b [N, nb]) / n, and DAQP's soft weights rq = 1 / (rho2 n^2) (1e30
-    without rho2), w = rho n, so the penalty is rho s + rho2 s^2 / 2 in state units."""
+    bounded states of e_1..e_N) in state units: G[r] = Gam[k-1, bounded[b]], bounds
+    dx_lo, dx_hi [steps+1, nb] at t+k less the free response ebar_b [N, nb]."""
     N, ne, nv = Gam.shape
     nu = v_lo.shape[1]
     nb = bounded.shape[0]
@@ -304,19 +306,10 @@ def _fill_rows(
     for r in range(rows.shape[0]):
         k, b = divmod(rows[r], nb)
         s = bounded[b]
-        acc = 0.0
         for j in range(nv):
-            g = Gam[k, s, j]
-            acc += g * g
-        n = np.sqrt(acc)
-        if n <= 1e-12:
-            n = 1.0
-        for j in range(nv):
-            G[r, j] = Gam[k, s, j] / n
-        lo[nv + r] = (dx_lo[t + 1 + k, b] - ebar_b[k, b]) / n
-        hi[nv + r] = (dx_hi[t + 1 + k, b] - ebar_b[k, b]) / n
-        rq[nv + r] = 1.0 / (rho2 * n * n) if rho2 > 0 else 1e30
-        w[nv + r] = rho * n
+            G[r, j] = Gam[k, s, j]
+        lo[nv + r] = dx_lo[t + 1 + k, b] - ebar_b[k, b]
+        hi[nv + r] = dx_hi[t + 1 + k, b] - ebar_b[k, b]
 
 
 @numba.njit(cache=True)
