@@ -23,10 +23,12 @@ to the end); whether it *tracked* is ``quadmj.verdict``'s to say.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import mujoco
@@ -442,6 +444,21 @@ class ClosedLoop:
         return self.x - self.x_opt
 
 
+@contextlib.contextmanager
+def paused_gc() -> Iterator[None]:
+    """Python's cyclic garbage collector paused for the block, restored after it
+    (reference counting still frees memory at once). A closed loop runs under it: a full
+    collection of a process holding a design and a few runs takes ~50 ms here (~130k
+    tracked objects), five control periods, and would land in whichever step it met."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def run_closed_loop(
     plant,
     controller,
@@ -496,46 +513,48 @@ def run_closed_loop(
         fb.start(x_opt[0], seed)
     status, message, done = "ok", f"{steps} steps", steps
     if fast and fb is None and _fusable(plant, controller):
-        return _run_fused(
-            plant, controller, x_opt=x_opt, u_opt=u_opt, steps=steps, bounds=bounds,
-            std=std if noisy else None, rng=rng, progress=progress,
-        )  # fmt: skip
-    t_wall = time.perf_counter()
-    for k in range(steps):
-        x = plant.state()
-        X[k] = x
-        code = _leaves_bounds(x, x_opt[k if k < last else last], pos2, th_max, any_max)
-        if code == 1:  # the position or pitch bound (NaN fails it too)
-            status, done = "diverged", k
-            message = (
-                f"the plant state is not finite at step {k}"
-                if not np.all(np.isfinite(x))
-                else f"the error leaves the divergence bounds (position {bounds['position']:g} "
-                f"m, theta {th_max:g} rad) at t = {k * plant.dt:g} s"
-            )
-            break
-        if code == 2:
-            status, done = "diverged", k
-            message = f"a state error exceeds {any_max:g} at t = {k * plant.dt:g} s"
-            break
-        xm = x + std * rng.standard_normal(NX) if noisy else x
-        if fb is not None:  # the controller reads the estimate from the measurements
-            xm = fb.observe(k, plant, U[k - 1] if k else None)
-        Xm[k] = xm
-        u = controller(k, xm)
-        if not (math.isfinite(u[0]) and math.isfinite(u[1])):
-            status, message, done = "diverged", f"the controller gave {u} at step {k}", k
-            break
-        Uc[k] = u
-        U[k] = plant.step(u)
-        if progress is not None and k % 100 == 0:
-            progress(k, steps)
-    else:
-        X[steps] = plant.state()
-        Xm[steps] = X[steps] if fb is None else fb.observe(steps, plant, U[steps - 1])
-        if not np.all(np.isfinite(X[steps])):
-            status, message = "diverged", "the plant state is not finite at the end"
-    wall = time.perf_counter() - t_wall
+        with paused_gc():
+            return _run_fused(
+                plant, controller, x_opt=x_opt, u_opt=u_opt, steps=steps, bounds=bounds,
+                std=std if noisy else None, rng=rng, progress=progress,
+            )  # fmt: skip
+    with paused_gc():  # no collection pause inside the real-time loop
+        t_wall = time.perf_counter()
+        for k in range(steps):
+            x = plant.state()
+            X[k] = x
+            code = _leaves_bounds(x, x_opt[k if k < last else last], pos2, th_max, any_max)
+            if code == 1:  # the position or pitch bound (NaN fails it too)
+                status, done = "diverged", k
+                message = (
+                    f"the plant state is not finite at step {k}"
+                    if not np.all(np.isfinite(x))
+                    else f"the error leaves the divergence bounds (position {bounds['position']:g} "
+                    f"m, theta {th_max:g} rad) at t = {k * plant.dt:g} s"
+                )
+                break
+            if code == 2:
+                status, done = "diverged", k
+                message = f"a state error exceeds {any_max:g} at t = {k * plant.dt:g} s"
+                break
+            xm = x + std * rng.standard_normal(NX) if noisy else x
+            if fb is not None:  # the controller reads the estimate from the measurements
+                xm = fb.observe(k, plant, U[k - 1] if k else None)
+            Xm[k] = xm
+            u = controller(k, xm)
+            if not (math.isfinite(u[0]) and math.isfinite(u[1])):
+                status, message, done = "diverged", f"the controller gave {u} at step {k}", k
+                break
+            Uc[k] = u
+            U[k] = plant.step(u)
+            if progress is not None and k % 100 == 0:
+                progress(k, steps)
+        else:
+            X[steps] = plant.state()
+            Xm[steps] = X[steps] if fb is None else fb.observe(steps, plant, U[steps - 1])
+            if not np.all(np.isfinite(X[steps])):
+                status, message = "diverged", "the plant state is not finite at the end"
+        wall = time.perf_counter() - t_wall
     if progress is not None:
         progress(steps, steps)
     dt = plant.dt

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gc
+
 import numpy as np
 import pytest
 
@@ -99,6 +101,41 @@ def test_non_finite_controller_output_stops_the_run():
     )
     assert cl.status == "diverged" and "step 7" in cl.message
     assert len(cl.u) == 7 and np.all(np.isfinite(cl.u)) and np.all(np.isfinite(cl.x))
+
+
+class _WatchGC(_Hold):
+    """_Hold that records, per call, whether the cyclic garbage collector is on, and
+    raises at step ``fail_at``."""
+
+    def __init__(self, U, fail_at=None):
+        super().__init__(U)
+        self.enabled, self.fail_at = [], fail_at
+
+    def __call__(self, t, x):
+        self.enabled.append(gc.isenabled())
+        if t == self.fail_at:
+            raise RuntimeError("controller failed")
+        return self.U[t]
+
+
+def test_the_loop_runs_without_collector_pauses_and_restores_it():
+    x, u = hover()
+    U = np.tile(u, (20, 1))
+    ref = dict(x0=x, x_opt=np.tile(x, (21, 1)), u_opt=U)
+    assert gc.isenabled()
+    watch = _WatchGC(U)
+    run_closed_loop(ModelPlant(dt=0.01), watch, **ref)
+    assert watch.enabled == [False] * 20 and gc.isenabled()
+    watch = _WatchGC(U, fail_at=5)  # restored when the loop raises, too
+    with pytest.raises(RuntimeError, match="controller failed"):
+        run_closed_loop(ModelPlant(dt=0.01), watch, **ref)
+    assert gc.isenabled()
+    gc.disable()  # a caller that paused it keeps it paused
+    try:
+        run_closed_loop(ModelPlant(dt=0.01), _WatchGC(U), **ref)
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
 
 
 def test_perturbation_parsing():
