@@ -1,6 +1,7 @@
 """An independent reference for the MPC QP: built plainly from its definition (loops over
 the stages, explicit slacks, no code shared with ``quadmj.mpc``) and solved tightly by
-OSQP (eps 1e-11, polished where polishing succeeds, else the ADMM solution at 1e-11)."""
+OSQP (eps 1e-11, polished; where OSQP's polish fails, the KKT system on the active set of
+its duals, certified as a KKT point, else the ADMM solution at 1e-11)."""
 
 from __future__ import annotations
 
@@ -100,11 +101,47 @@ def reference_plan(design, settings, t, e0, *, rotor_max=None, strict=True):
         res = solver.solve(raise_error=False)
         if res.info.status == "solved" and res.info.status_polish == 1:
             break
-    # polishing (an exact solve on the active set) fails on some ill-conditioned QPs; the
-    # ADMM solution itself then meets residuals of 1e-11, still a tight reference
     if not strict and res.info.status != "solved":
         return None
     assert res.info.status == "solved", res.info.status
-    du = res.x[N * ne : N * (ne + nu)].reshape(N, nu)
-    slack = res.x[N * (ne + nu) :].reshape(N, nb)
+    x = res.x
+    if res.info.status_polish != 1:
+        # polishing fails on a few ill-conditioned QPs (2 of 100 along a hard closed loop),
+        # and the ADMM solution at residuals of 1e-11 can then be ~2e-6 off in du: solve
+        # the KKT system on the active set that ADMM's duals name, and keep it if it is a
+        # KKT point (feasible to 1e-9, multipliers of the right signs)
+        x = _kkt_solution(H, g, A_qp.toarray(), lo_qp, hi_qp, res.y, x)
+    du = x[N * ne : N * (ne + nu)].reshape(N, nu)
+    slack = x[N * (ne + nu) :].reshape(N, nb)
     return du, slack
+
+
+def _kkt_solution(H, g, A, lo, hi, y, x_admm):
+    """min 1/2 x'Hx + g'x s.t. lo <= Ax <= hi, solved exactly on the active set of the
+    duals y (y < 0: lower bound, y > 0: upper, equalities always); x_admm unless the
+    result is a certified KKT point: feasible to 1e-9 and stationary to 1e-9 relative with
+    multipliers of the right signs (found by bounded least squares, since the active
+    rows can be dependent and their multipliers then not unique)."""
+    from scipy.optimize import lsq_linear
+
+    eq = lo == hi
+    lower = ~eq & (y < -1e-10)
+    upper = ~eq & (y > 1e-10)
+    act = np.flatnonzero(eq | lower | upper)
+    b = np.where(upper, hi, lo)[act]
+    n, m = H.shape[0], act.size
+    K = np.block([[H, A[act].T], [A[act], np.zeros((m, m))]])
+    try:
+        x = np.linalg.solve(K, np.r_[-g, b])[:n]
+    except np.linalg.LinAlgError:
+        return x_admm
+    Ax = A @ x
+    scale = 1.0 + np.abs(Ax)
+    if not (np.all(Ax >= lo - 1e-9 * scale) and np.all(Ax <= hi + 1e-9 * scale)):
+        return x_admm
+    lb = np.where(upper[act], 0.0, -np.inf)
+    ub = np.where(lower[act], 0.0, np.inf)
+    grad = H @ x + g
+    fit = lsq_linear(A[act].T, -grad, bounds=(lb, ub), lsmr_tol="auto", tol=1e-14)
+    stationary = np.linalg.norm(A[act].T @ fit.x + grad) <= 1e-9 * (1.0 + np.linalg.norm(g))
+    return x if stationary else x_admm

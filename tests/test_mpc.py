@@ -111,6 +111,41 @@ def test_constrained_steps_equal_a_tightly_solved_reference_qp(design, bounds, q
     assert relaxed > 0  # and soft bounds relaxed: the slack penalty's weights count
 
 
+def test_warm_started_daqp_equals_the_reference_along_a_hard_closed_loop(design):
+    """Along a closed loop from a corner of the offset box (every bound active at some
+    step, soft rows whose norm passes through 0 as the load's swing decouples from the
+    thrust), DAQP warm-started from step to step solves every checked constrained QP to
+    1e-6 of the tight reference (DAQP's soft rows in plain state units missed by 1e-3 N
+    here)."""
+    d, res = design
+    settings = MPCSettings(**NO_BUDGET)
+    mpc = MPCController(d, settings)
+    rotor_max = rotor_limit(d.params)
+    solved = []
+    solve_qp = mpc.solve_qp
+
+    def recording(t, e0):
+        sol, wall = solve_qp(t, e0)
+        if sol.iterations > 0:  # DAQP was called (not the LQR plan)
+            solved.append((t, e0.copy(), sol))
+        return sol, wall
+
+    mpc.solve_qp = recording
+    x0 = Scenario(perturb={"alpha": 1.0, "theta": 0.4, "vx": 1.5, "vy": 1.5}).initial_state(
+        res.x[0]
+    )
+    run_closed_loop(ModelPlant(dt=d.dt), mpc, x0=x0, x_opt=res.x, u_opt=res.u, steps=200)
+    assert len(solved) > 150  # DAQP is called at nearly every step (the rest: LQR plans)
+    checked = 0
+    for t, e0, sol in (q for q in solved if q[0] % 8 == 0):  # a reference takes ~0.3 s
+        ref = reference_plan(d, settings, t, e0, rotor_max=rotor_max, strict=False)
+        if ref is None:
+            continue
+        np.testing.assert_allclose(sol.du, ref[0], rtol=0, atol=1e-6, err_msg=f"step {t}")
+        checked += 1
+    assert checked >= 18
+
+
 def test_condensing_recursion_equals_plain_products(design):
     d, _ = design
     p = MPCProblem(d, MPCSettings())
@@ -340,3 +375,21 @@ def test_rti_closed_loop_respects_the_rotor_limits(design):
     assert cl.status == "ok" and mpc.stats.failures == []
     assert f.min() >= -1e-12 and f.max() <= mpc.rotor_max + 1e-12
     assert abs(cl.x[-1, 2] - cl.x_opt[-1, 2]) < 0.3  # the load swings back
+
+
+def test_the_references_active_set_solve_is_certified():
+    """The reference's fallback where OSQP's polish fails: the KKT solve on the active set
+    its duals name is kept only if it is a KKT point (min 1/2 |x|^2 - x1 - x2 with
+    -1 <= x1 <= 0.5: x = (0.5, 1), the upper bound active)."""
+    from mpc_reference import _kkt_solution
+
+    H, g = np.eye(2), np.array([-1.0, -1.0])
+    A, lo, hi = np.array([[1.0, 0.0]]), np.array([-1.0]), np.array([0.5])
+    fallback = np.array([0.49, 0.99])
+    x = _kkt_solution(H, g, A, lo, hi, np.array([0.5]), fallback)
+    np.testing.assert_allclose(x, [0.5, 1.0], rtol=0, atol=1e-15)
+    # duals naming the lower bound: x = (-1, 1) is feasible but not optimal (its
+    # multiplier has the wrong sign): the ADMM point is kept
+    assert _kkt_solution(H, g, A, lo, hi, np.array([-0.5]), fallback) is fallback
+    # no active bound named: the unconstrained optimum (1, 1) is infeasible: kept too
+    assert _kkt_solution(H, g, A, lo, hi, np.array([0.0]), fallback) is fallback

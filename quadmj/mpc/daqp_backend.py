@@ -7,11 +7,17 @@ is not structurally zero (with Euler steps the bounded positions and angles of e
 not depend on v_0: those rows are constants of the QP, left out, and only enter the
 reported slack). DAQP's soft constraints (sense 8) relax them with a slack of cost
 w s + s^2 / (2 rho_s), per-row weights that DAQP takes in the units of the rows as given
-(it rescales them with its own row normalization): the rows are given in state units
-with w = rho, rho_s = 1 / rho2, the same exact L1 penalty rho s + rho2 s^2 / 2 on the
-slack s in state units as the sparse QP. The weights depend on no step: they are set
-once, at DAQP's setup (setting them per step would refactor DAQP's working set twice
-whenever a soft bound is active).
+(it rescales them with its own row normalization), as it takes its primal tolerance. So
+each row is divided by a scale c near its norm n (1 if n <= 1e-12), with the weights w =
+rho c, rho_s = 1 / (rho2 c^2): the same exact L1 penalty rho s + rho2 s^2 / 2 on the slack
+s in state units as the sparse QP. Rows must stay near unit norm: in state units some
+have norms ~1e-3 (a 1e-6 tolerance there let the plan drift 1e-3 N from the exact one),
+and a few pass through 0 where the load's swing decouples from the thrust (DAQP drops a
+row whose squared norm in its own space is below zero_tol). But setting weights refactors
+DAQP's working set once more whenever a soft bound is active, so c is kept from step to
+step and only a row whose norm left [c / RESCALE, c RESCALE] gets c = n (and the weights
+are set again): with RESCALE = 4, 284 of task 2's 3000 steps rescale a row (mostly the
+rows passing through 0), the others keep their weights.
 
 Each step: the structured condensing recursion (t -> t+1); with unconstrained_check
 (default, tracking weights), the LQR law rolled out over the horizon, which is the QP's
@@ -36,6 +42,7 @@ from .problem import MPCProblem
 __all__ = ["CondensedQP", "DAQPBackend", "Layout"]
 
 SOFT = 8  # DAQP's sense flag of a soft constraint
+RESCALE = 4.0  # a soft row is rescaled when its norm leaves [c / RESCALE, c RESCALE]
 EXIT_FLAGS = {
     1: "solved",
     3: "solved (unconstrained optimum feasible)",
@@ -141,10 +148,9 @@ class DAQPBackend:
         self._hi = np.zeros(L.soft.stop)
         self._rq = np.ones(L.soft.stop)  # reciprocal quadratic soft weights (DAQP's rho)
         self._w = np.zeros(L.soft.stop)  # linear soft weights (DAQP's w)
-        self._rq[L.soft] = 1.0 / p.rho2 if p.rho2 > 0 else 1e30
-        self._w[L.soft] = p.rho
         self._model = None
         self.condenser.at(0)
+        self._scale = np.ones(len(L.rows))  # the rows' scales c, set at the first _load
         self._update_daqp(0, np.zeros(p.ne))  # DAQP's setup, once,
         self._t, self._free = 0, None
         DAQPBackend.solve(self)  # and one solve: every compiled kernel is loaded before a run
@@ -202,9 +208,14 @@ class DAQPBackend:
         self._offset = ebar_b  # the free response of the bounded states, [N, nb]
         G = np.empty((len(L.rows), L.nv))
         lo, hi = self._lo, self._hi
-        _fill_rows(
-            Gam, self._bounded, L.rows, t, p.v_lo, p.v_hi, p.dx_lo, p.dx_hi, ebar_b, G, lo, hi
-        )
+        rescaled = _fill_rows(
+            Gam, self._bounded, L.rows, self._scale, RESCALE, t, p.v_lo, p.v_hi, p.dx_lo,
+            p.dx_hi, ebar_b, G, lo, hi,
+        )  # fmt: skip
+        if rescaled or self._model is None:
+            c = self._scale
+            self._rq[L.soft] = 1.0 / (p.rho2 * c * c) if p.rho2 > 0 else 1e30
+            self._w[L.soft] = p.rho * c
         H = H.copy()
         self._keep = (H, f, G)  # the arrays DAQP was given stay alive until the next update
         if self._model is None:
@@ -216,13 +227,15 @@ class DAQPBackend:
             if self.time_limit_ms is not None and np.isfinite(self.time_limit_ms):
                 settings["time_limit"] = 1e-3 * self.time_limit_ms
             self._model.settings = settings
-            self._model.soft_weights(rho_l=self._rq, rho_u=self._rq, w_l=self._w, w_u=self._w)
+            rescaled = True
         else:
             rows = G if len(L.rows) else None  # (DAQP's update rejects an empty A)
             if self._cold or not self.settings.warm_start:  # an empty working set
                 self._model.update(H=H, f=f, A=rows, bupper=hi, blower=lo, sense=self._sense)
             else:  # DAQP keeps the previous working set
                 self._model.update(H=H, f=f, A=rows, bupper=hi, blower=lo)
+        if rescaled:
+            self._model.soft_weights(rho_l=self._rq, rho_u=self._rq, w_l=self._w, w_u=self._w)
         self._cold = False
 
     def solve(self) -> QPSolution:
@@ -290,12 +303,14 @@ def _lqr_plan(A, B, K, t, e0, bounded, S, v_lo, v_hi, dx_lo, dx_hi, du):  # prag
 
 @numba.njit(cache=True)
 def _fill_rows(
-    Gam, bounded, rows, t, v_lo, v_hi, dx_lo, dx_hi, ebar_b, G, lo, hi
+    Gam, bounded, rows, scale, band, t, v_lo, v_hi, dx_lo, dx_hi, ebar_b, G, lo, hi
 ):  # pragma: no cover
     """DAQP's constraints of step t, in place: the simple bounds v_lo, v_hi [steps, nu]
     of v_0..v_{N-1} in lo, hi [:2N]; each kept soft row r (index (k-1) nb + b of the
-    bounded states of e_1..e_N) in state units: G[r] = Gam[k-1, bounded[b]], bounds
-    dx_lo, dx_hi [steps+1, nb] at t+k less the free response ebar_b [N, nb]."""
+    bounded states of e_1..e_N) divided by its scale c = scale[r]: G[r] =
+    Gam[k-1, bounded[b]] / c, bounds (dx_lo, dx_hi [steps+1, nb] at t+k less the free
+    response ebar_b [N, nb]) / c. A row whose norm n (1 if <= 1e-12) is outside
+    [c / band, c band] first gets scale[r] = n. Returns True if a scale changed."""
     N, ne, nv = Gam.shape
     nu = v_lo.shape[1]
     nb = bounded.shape[0]
@@ -303,13 +318,23 @@ def _fill_rows(
         for i in range(nu):
             lo[k * nu + i] = v_lo[t + k, i]
             hi[k * nu + i] = v_hi[t + k, i]
+    rescaled = False
     for r in range(rows.shape[0]):
         k, b = divmod(rows[r], nb)
         s = bounded[b]
+        acc = 0.0
         for j in range(nv):
-            G[r, j] = Gam[k, s, j]
-        lo[nv + r] = dx_lo[t + 1 + k, b] - ebar_b[k, b]
-        hi[nv + r] = dx_hi[t + 1 + k, b] - ebar_b[k, b]
+            acc += Gam[k, s, j] * Gam[k, s, j]
+        n = np.sqrt(acc) if acc > 1e-24 else 1.0
+        c = scale[r]
+        if n > band * c or n * band < c:
+            c = scale[r] = n
+            rescaled = True
+        for j in range(nv):
+            G[r, j] = Gam[k, s, j] / c
+        lo[nv + r] = (dx_lo[t + 1 + k, b] - ebar_b[k, b]) / c
+        hi[nv + r] = (dx_hi[t + 1 + k, b] - ebar_b[k, b]) / c
+    return rescaled
 
 
 @numba.njit(cache=True)
