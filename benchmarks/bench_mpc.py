@@ -354,7 +354,7 @@ def same_qps_table(
             sol, wall = ctrl.solve_qp(t, e0)
             sols[t] = (sol.du, wall, sol.solve_time_ms, sol.status, sol.ok, ctrl.last_qp_cpu_ms)
         row(name, sols)
-    print(f"\n(accuracy over {len(refs)} reference QPs whose polish succeeded)\n")
+    print(f"\n(accuracy over the {len(refs)} reference QPs that OSQP solved)\n")
     gen = DAQPBackend(problem)
     cqps = [(t, gen.condensed_qp(min(t, problem.last), e0)) for t, e0 in qps]
     S_inv = problem.S_inv
