@@ -1,11 +1,12 @@
 """The report's plots as PNG files (written atomically).
 
-Drawn for speed. The trajectory-generation plots are ``quadmj.chart`` charts, laid out by
-hand and painted without matplotlib (the four plots of ``quadmj optimize`` take ~0.2 s,
-not 3 s). The tracking plots are ``matplotlib.figure.Figure`` on an Agg canvas (no
-pyplot, no GUI backend), with fixed margins instead of a layout engine (constrained
-layout re-draws every figure several times to measure it), plain-text symbols instead of
-mathtext, and long curves thinned to at most ~2 points per pixel column before drawing.
+Drawn for speed. The trajectory-generation and tracking plots are ``quadmj.chart``
+charts, laid out by hand and painted without matplotlib (the four plots of ``quadmj
+optimize`` take ~0.2 s, not 3 s; the three of ``quadmj track`` ~0.3 s, not 1.4 s). The
+output-feedback plot (a shaded 2-sigma band) is a ``matplotlib.figure.Figure`` on an Agg
+canvas (no pyplot, no GUI backend), with fixed margins instead of a layout engine,
+plain-text symbols instead of mathtext, and long curves thinned to at most ~2 points per
+pixel column before drawing.
 
 Trajectory generation (chapter 3): ``plot_trajectory`` (optimal vs desired, all states and
 inputs; optionally intermediate iterates), ``plot_armijo`` (cost along the step size with
@@ -274,56 +275,46 @@ def plot_convergence(path, log: Sequence, *, final_cost: float) -> pathlib.Path:
 
 def plot_tracking(path, t, x, u, x_opt, u_opt, *, title: str) -> pathlib.Path:
     """Closed-loop states and inputs (x: [N, 8], u: [N-1, 2]) against the optimal ones."""
-    fig, axes = _grid(title)
+    chart, panels = _state_grid(title)
     t = np.asarray(t)
-    for i, ax in enumerate(axes):
+    for i, p in enumerate(panels):
         is_state = i < 8
         col = i if is_state else i - 8
         tt = t if is_state else t[:-1]
-        _line(
-            ax,
-            tt,
-            x_opt[:, col] if is_state else u_opt[:, col],
-            color=_COLORS["opt"],
-            ls="--",
-            lw=1.3,
-            label="optimal",
-        )
-        _line(
-            ax,
-            tt,
-            x[:, col] if is_state else u[:, col],
-            color=_COLORS["sys"],
-            lw=1.4,
-            label="closed loop",
-        )
-        _label(ax, i)
-    axes[0].legend(loc="upper left", fontsize=8)
-    for ax in axes[-2:]:
-        ax.set_xlabel("t [s]")
-    return _save(fig, path)
+        opt = x_opt[:, col] if is_state else u_opt[:, col]
+        flown = x[:, col] if is_state else u[:, col]
+        p.line(tt, opt, color=_COLORS["opt"], ls="--", lw=1.3, label="optimal")
+        p.line(tt, flown, color=_COLORS["sys"], lw=1.4, label="closed loop")
+    panels[0].legend("upper left")
+    return chart.save(path)
+
+
+# matplotlib's default colour cycle ("tab10"), for runs that have no colour of their own
+_CYCLE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+          "#7f7f7f", "#bcbd22", "#17becf")  # fmt: skip
 
 
 def plot_tracking_errors(path, t, errors: Mapping[str, np.ndarray], *, title: str) -> pathlib.Path:
     """Tracking errors x - x_opt [N, 8] of several runs (label -> array), one panel per
     state; the absolute position error on a log scale in an extra panel."""
-    fig, axes = _grid(title, 3, 3, figsize=(12, 9))
+    chart = Chart((12, 9), title=title, dpi=_DPI)
+    panels = chart.grid(
+        3, 3, left=0.075, right=0.985, bottom=0.06, top=0.955, hspace=0.12, wspace=0.3
+    )
     t = np.asarray(t)
-    for label, err in errors.items():
+    for (label, err), color in zip(errors.items(), itertools.cycle(_CYCLE)):
         n = len(err)
         for i in range(8):
-            _line(axes[i], t[:n], err[:, i], lw=1.2, label=label)
-        _line(axes[8], t[:n], np.maximum(np.hypot(err[:, 0], err[:, 1]), 1e-12), lw=1.2)
-        axes[8].set_yscale("log")
+            panels[i].line(t[:n], err[:, i], color=color, lw=1.2, label=label)
+        position = np.maximum(np.hypot(err[:, 0], err[:, 1]), 1e-12)
+        panels[8].line(t[:n], position, color=color, lw=1.2)
     for i in range(8):
-        axes[i].set_ylabel(f"error {_LABELS[STATE_NAMES[i]]} [{STATE_UNITS[i]}]")
-        _ticks(axes[i])
-    axes[8].set_ylabel("position error [m]")
-    _ticks(axes[8])
-    axes[0].legend(loc="upper right", fontsize=7)
-    for ax in axes[-3:]:
-        ax.set_xlabel("t [s]")
-    return _save(fig, path)
+        panels[i].ylabel = f"error {_LABELS[STATE_NAMES[i]]} [{STATE_UNITS[i]}]"
+    panels[8].ylog, panels[8].ylabel = True, "position error [m]"
+    panels[0].legend("upper right", size=7)
+    for p in panels[-3:]:
+        p.xlabel = "t [s]"
+    return chart.save(path)
 
 
 def plot_inputs(
@@ -344,27 +335,26 @@ def plot_inputs(
     from quadmj.rotors import to_rotors
 
     rows = 4 if rotor_max is not None else 2
-    fig, axes = _grid(title, rows, 1, figsize=(9, 2.75 * rows))
+    chart = Chart((9, 2.75 * rows), title=title, dpi=_DPI)
+    panels = chart.grid(rows, 1, left=0.09, right=0.985, bottom=0.05, top=0.955, hspace=0.16)
     tt = np.asarray(t)[: len(u)]
     if rotor_max is not None:
         f, f_opt = to_rotors(u), to_rotors(u_opt[: len(u)])
         f_cmd = to_rotors(u_cmd) if u_cmd is not None else None
-        for j, ax in enumerate(axes[2:]):
-            _line(ax, tt, f_opt[:, j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
+        for j, p in enumerate(panels[2:]):
+            p.line(tt, f_opt[:, j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
             if f_cmd is not None and np.nanmax(np.abs(f_cmd - f), initial=0.0) > 1e-9:
-                _line(ax, tt, f_cmd[:, j], color=_COLORS["bound"], lw=0.8, alpha=0.7,
-                      label="asked (before the limits)")  # fmt: skip
-            _line(ax, tt, f[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
+                p.line(tt, f_cmd[:, j], color=_COLORS["bound"], lw=0.8, alpha=0.7,
+                       label="asked (before the limits)")  # fmt: skip
+            p.line(tt, f[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
             for level in (0.0, rotor_max):
-                ax.axhline(level, color=_COLORS["bound"], ls=":", lw=1.2)
-            ax.set_ylabel(f"{('Fl', 'Fr')[j]} [N]")
-            _ticks(ax)
-            ax.legend(fontsize=8, loc="upper right")
-        axes[2].set_title(f"rotor thrusts, limits [0, {rotor_max:.3f}] N", fontsize=9)
-        axes = axes[:2]
-    for j, ax in enumerate(axes):
-        _line(ax, tt, u_opt[: len(u), j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
-        _line(ax, tt, u[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
+                p.hline(level, color=_COLORS["bound"], ls=":", lw=1.2)
+            p.ylabel = f"{('Fl', 'Fr')[j]} [N]"
+            p.legend("upper right")
+        panels[2].title = f"rotor thrusts, limits [0, {rotor_max:.3f}] N"
+    for j, p in enumerate(panels[:2]):
+        p.line(tt, u_opt[: len(u), j], color=_COLORS["opt"], ls="--", lw=1.2, label="optimal")
+        p.line(tt, u[:, j], color=_COLORS["sys"], lw=1.3, label="applied")
         lo, hi = float(np.min(u[:, j], initial=np.inf)), float(np.max(u[:, j], initial=-np.inf))
         span = max(hi - lo, 1e-6)
         far = []
@@ -372,23 +362,16 @@ def plot_inputs(
             if bound is None or not np.isfinite(bound[j]):
                 continue
             if lo - 3 * span <= bound[j] <= hi + 3 * span:  # near the data: draw it
-                ax.axhline(bound[j], color=_COLORS["bound"], ls=":", lw=1.2)
+                p.hline(bound[j], color=_COLORS["bound"], ls=":", lw=1.2)
             else:
                 far.append(f"{bound[j]:g}")
         if far:  # a bound far off the data would flatten the curves: say it instead
-            ax.text(
-                0.01,
-                0.95,
-                f"bounds {', '.join(far)} {INPUT_UNITS[j]} (off scale)",
-                transform=ax.transAxes,
-                va="top",
-                fontsize=8,
-                color=_COLORS["bound"],
-            )
-        _label(ax, 8 + j)
-    axes[0].legend(loc="upper right", fontsize=8)
-    fig.axes[-1].set_xlabel("t [s]")
-    return _save(fig, path)
+            text = f"bounds {', '.join(far)} {INPUT_UNITS[j]} (off scale)"
+            p.note(0.01, 0.95, text, color=_COLORS["bound"])
+        p.ylabel = f"{_LABELS[INPUT_NAMES[j]]} [{INPUT_UNITS[j]}]"
+    panels[0].legend("upper right")
+    panels[-1].xlabel = "t [s]"
+    return chart.save(path)
 
 
 def plot_estimation(path, t, x, x_est, est_std, *, title: str) -> pathlib.Path:

@@ -136,3 +136,37 @@ def test_raster_stroke_coverage_dashes_clip_and_breaks():
     broken = np.array([[10.0, 10.0], [40.0, 10.0], [np.nan, np.nan], [60.0, 10.0], [90.0, 10.0]])
     raster.stroke(img, broken, 0.0, 0.0, 0.0, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 100.0, 20.0)
     assert img[10, 25, 0] == 0 and img[10, 50, 0] == 255 and img[10, 75, 0] == 0
+
+
+def _has_colour(img: np.ndarray, hex_colour: str, least: int = 30) -> bool:
+    rgb = np.array([int(hex_colour[i : i + 2], 16) for i in (1, 3, 5)])
+    return int(np.sum(np.all(np.abs(img.astype(int) - rgb) <= 8, axis=-1))) >= least
+
+
+def test_the_tracking_plots_draw_every_curve(tmp_path):
+    """quadmj.track's three plots (now charts): PNGs of the expected size with each
+    run's curve in its colour, the rotor limits and an off-scale bound's note."""
+    from quadmj import plots
+
+    t = np.linspace(0.0, 3.0, 301)
+    x_opt = np.zeros((301, 8))
+    x_opt[:, 0] = np.sin(t)
+    x = x_opt + 0.05 * np.exp(-t)[:, None]
+    u_opt = np.tile([0.667, 0.0], (300, 1))
+    u = u_opt + 0.1 * np.exp(-t[:-1])[:, None]
+    out = plots.plot_tracking(tmp_path / "tracking.png", t, x, u, x_opt, u_opt, title="T")
+    img = np.asarray(Image.open(out).convert("RGB"))
+    assert img.shape == (1210, 1210, 3)
+    assert _has_colour(img, plots._COLORS["sys"]) and _has_colour(img, plots._COLORS["opt"])
+    errors = {"run a": x - x_opt, "run b": 2 * (x - x_opt), "run c": -(x - x_opt)}
+    out = plots.plot_tracking_errors(tmp_path / "errors.png", t, errors, title="E")
+    img = np.asarray(Image.open(out).convert("RGB"))
+    assert img.shape == (990, 1320, 3)
+    assert all(_has_colour(img, c) for c in plots._CYCLE[:3])
+    out = plots.plot_inputs(
+        tmp_path / "inputs.png", t, u, u_opt, lower=(-1e3, -0.5), upper=(1e3, 0.5),
+        rotor_max=0.667, u_cmd=u + 0.2, title="I",
+    )  # fmt: skip
+    img = np.asarray(Image.open(out).convert("RGB"))
+    assert img.shape == (1210, 990, 3)  # four panels: the inputs and the two rotors
+    assert _has_colour(img, plots._COLORS["sys"]) and _has_colour(img, plots._COLORS["bound"])
