@@ -53,9 +53,9 @@ class VideoOptions:
         ~100 px wide at 640 x 480; else the name of a camera in the model (``"side"``:
         fixed, frames the whole of the report's flights, the drone ~30 px wide;
         ``"track"``: rigidly at the drone).
-      shadows: shadow mapping. Off by default: on a 2-core CPU (Mesa llvmpipe) it adds ~9 ms
-        per frame at 640x480, so a 30 s video takes ~16.5 s instead of ~7.5-9.5 s, over the
-        10 s budget.
+      shadows: shadow mapping. Off by default: on a 2-core CPU (Mesa llvmpipe) it adds ~12 ms
+        per frame at 640x480, so a 30 s video takes ~18 s instead of ~7 s, over the 10 s
+        budget.
       reflection: the floor's mirror image (renders the scene twice; ~+5 ms per frame).
       skybox: draw the model's skybox. Off by default: a software rasterizer spends ~3 ms
         per frame (8 ms of CPU) on it; a flat backdrop of the sky's colour stands in.
