@@ -503,7 +503,7 @@ class _Painter:
         elif it.kind == "vline":
             xy = to_px(np.array([it.x[0]] * 2), np.array(yl))
         else:
-            x, y = _thin(it.x, p._y(it.y), clip[2])
+            x, y = thin(it.x, p._y(it.y), clip[2])
             xy = to_px(x, y)
         if it.ls:
             self.path(self.gc(it.color, it.lw, it.ls, it.alpha, clip), xy)
@@ -552,7 +552,7 @@ class _Painter:
         for it in p.items:
             if it.kind != "line":
                 continue
-            x, y = _thin(it.x, p._y(it.y), 200)
+            x, y = thin(it.x, p._y(it.y), 200)
             xy = to_px(x, y)
             inside = (xy[:, 0] >= bx) & (xy[:, 0] <= bx + bw) & (xy[:, 1] >= by)
             count += int(np.count_nonzero(inside & (xy[:, 1] <= by + bh)))
@@ -583,7 +583,7 @@ def _font(size: float, dpi: float):
     return _FONTS[key]
 
 
-def _thin(x: np.ndarray, y: np.ndarray, width_px: float):
+def thin(x: np.ndarray, y: np.ndarray, width_px: float):
     """(x, y) with at most ~2 samples per pixel column: the min and max of each bin, in
     order (what a line at that resolution shows anyway). Curves of fewer than ~10 samples
     per column are returned as they are (Agg simplifies those paths itself)."""

@@ -26,7 +26,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from quadmj.chart import Chart, Panel
+from quadmj.chart import Chart, Panel, thin
 from quadmj.checks import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 from quadmj.io import atomic_path
 
@@ -93,33 +93,9 @@ def _save(fig, path: str | os.PathLike) -> pathlib.Path:
     return path
 
 
-def _grid(title: str, rows: int = 5, cols: int = 2, figsize=(11, 11)):
-    fig = _figure(
-        figsize, title, left=0.08, right=0.985, bottom=0.05, top=0.955, hspace=0.12, wspace=0.22
-    )
-    axes = fig.subplots(rows, cols, sharex=True)
-    return fig, axes.ravel()
-
-
-def _thin(t: np.ndarray, y: np.ndarray, width_px: float = 600.0):
-    """(t, y) with at most ~2 samples per pixel column: the min and max of each bin, in time
-    order (what a line at that resolution shows anyway). Short curves are returned as is."""
-    n = len(y)
-    bins = int(width_px)
-    if n <= 10 * bins:
-        return t, y
-    edges = np.linspace(0, n, bins + 1).astype(int)
-    idx = []
-    for a, b in itertools.pairwise(edges):
-        seg = y[a:b]
-        i, j = a + int(np.argmin(seg)), a + int(np.argmax(seg))
-        idx.extend((i, j) if i <= j else (j, i))
-    idx = np.unique(np.concatenate([[0], idx, [n - 1]]))
-    return t[idx], y[idx]
-
-
 def _line(ax, t, y, *args, **kwargs):
-    tt, yy = _thin(np.asarray(t), np.asarray(y))
+    """ax.plot of the curve thinned to ~2 samples per pixel column (``chart.thin``)."""
+    tt, yy = thin(np.asarray(t, dtype=float), np.asarray(y, dtype=float), 600.0)
     return ax.plot(tt, yy, *args, **kwargs)
 
 

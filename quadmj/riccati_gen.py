@@ -79,25 +79,21 @@ def generate(
                 if bj[e] == j:
                     expr = f"({expr} + {P(bk[e], i)} * b{e})"
             out(f"{ind}B{i}_{j} = {expr}")
+
     # H = R + B' P+ B, G = S + B' P+ A, h = r + B' p+
-    for i in range(m):
-        for j in range(m):
-            expr = f"R{i}_{j}"
-            for e in range(nb):
-                if bj[e] == i:
-                    expr = f"({expr} + b{e} * B{bk[e]}_{j})"
-            out(f"{ind}H{i}_{j} = {expr}")
-        for j in range(n):
-            expr = f"S{i}_{j}"
-            for e in range(nb):
-                if bj[e] == i:
-                    expr = f"({expr} + b{e} * A{bk[e]}_{j})"
-            out(f"{ind}G{i}_{j} = {expr}")
-        expr = f"r[t, {i}]"
+    def plus_bt(expr: str, i: int, term: str) -> str:
+        """expr + (column i of B)' v, v_k = term.format(k=k), over B's nonzeros."""
         for e in range(nb):
             if bj[e] == i:
-                expr = f"({expr} + b{e} * p{bk[e]})"
-        out(f"{ind}h{i} = {expr}")
+                expr = f"({expr} + b{e} * {term.format(k=bk[e])})"
+        return expr
+
+    for i in range(m):
+        for j in range(m):
+            out(f"{ind}H{i}_{j} = {plus_bt(f'R{i}_{j}', i, f'B{{k}}_{j}')}")
+        for j in range(n):
+            out(f"{ind}G{i}_{j} = {plus_bt(f'S{i}_{j}', i, f'A{{k}}_{j}')}")
+        out(f"{ind}h{i} = {plus_bt(f'r[t, {i}]', i, 'p{k}')}")
     # Cholesky H = L L' (H symmetrized)
     for i in range(m):
         for j in range(i + 1):

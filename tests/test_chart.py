@@ -109,7 +109,7 @@ def test_long_curves_are_thinned_to_their_extremes_per_pixel_column(rng):
     y = np.sin(40 * t) + 0.01 * rng.standard_normal(t.size)
     y[500] = 5.0  # a spike survives
     y[70_000] = np.nan  # a gap survives
-    tt, yy = chart._thin(t, y, 300)
+    tt, yy = chart.thin(t, y, 300)
     assert len(tt) < 1000
     assert np.nanmax(yy) == 5.0 and np.isnan(yy).sum() == 1
     assert np.nanmin(yy) == np.nanmin(y)

@@ -56,27 +56,28 @@ def _pixels_near(frame: np.ndarray, rgb, tol: int = 40) -> int:
     return int(np.sum(np.all(np.abs(frame.astype(int) - rgb) <= tol, axis=2)))
 
 
+def _show_in_fresh_process(args: list[str], cwd: pathlib.Path) -> tuple[str, np.ndarray]:
+    """Run ``python args`` without MUJOCO_GL or a display; it must succeed without a
+    traceback and print the inline video's HTML: (its stdout, the video's last frame)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    proc = subprocess.run(
+        [sys.executable, *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and "GLFWError" not in proc.stderr
+    data = re.search(r"base64,([A-Za-z0-9+/=]+)", proc.stdout).group(1)
+    mp4 = cwd / "shown.mp4"
+    mp4.write_bytes(base64.b64decode(data))
+    return proc.stdout, _last_frame(mp4)
+
+
 def test_readme_notebook_snippet_runs_in_any_import_order(tmp_path):
     _gl_or_skip()
     snippet = re.search(r"### In Jupyter\n.*?```python\n(.+?)\n```", README, re.S).group(1)
     assert snippet.splitlines()[0].startswith("import mujoco")  # mujoco first: the hard case
     (tmp_path / "cell.py").write_text(snippet)
-    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
-    proc = subprocess.run(
-        [sys.executable, "-c", RUNNER, str(tmp_path / "cell.py")],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "Traceback" not in proc.stderr and "GLFWError" not in proc.stderr
-    assert "MUJOCO_GL None" in proc.stdout  # mujoco was imported with its default
-    data = re.search(r"base64,([A-Za-z0-9+/=]+)", proc.stdout).group(1)
-    mp4 = tmp_path / "shown.mp4"
-    mp4.write_bytes(base64.b64decode(data))
-    frame = _last_frame(mp4)
+    stdout, frame = _show_in_fresh_process(["-c", RUNNER, str(tmp_path / "cell.py")], tmp_path)
+    assert "MUJOCO_GL None" in stdout  # mujoco was imported with its default
     assert frame.shape == (480, 640, 3)
     assert _pixels_near(frame, REF_RGB) > 200  # the desired path (and its legend entry)
     assert _pixels_near(frame, OPT_RGB) > 200  # the optimal path
@@ -142,19 +143,5 @@ def test_show_works_from_a_plain_import_quadmj(tmp_path, order):
     np.savez(tmp_path / "closed_loop.npz", t=t, x=x, x_ref=x)
     script = f"PATH = {str(tmp_path / 'closed_loop.npz')!r}\n{CELLS[order]}"
     script += "print(video._repr_html_())\n"
-    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
-    proc = subprocess.run(
-        [sys.executable, "-c", script],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-        timeout=300,
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "Traceback" not in proc.stderr and "GLFWError" not in proc.stderr
-    data = re.search(r"base64,([A-Za-z0-9+/=]+)", proc.stdout).group(1)
-    mp4 = tmp_path / "shown.mp4"
-    mp4.write_bytes(base64.b64decode(data))
-    frame = _last_frame(mp4)
+    _, frame = _show_in_fresh_process(["-c", script], tmp_path)
     assert frame.shape == (480, 640, 3) and _pixels_near(frame, REF_RGB) > 100

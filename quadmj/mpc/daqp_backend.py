@@ -212,7 +212,8 @@ class DAQPBackend:
             Gam, self._bounded, L.rows, self._scale, RESCALE, t, p.v_lo, p.v_hi, p.dx_lo,
             p.dx_hi, ebar_b, G, lo, hi,
         )  # fmt: skip
-        if rescaled or self._model is None:
+        rescaled = rescaled or self._model is None  # the first load sets the weights
+        if rescaled:
             c = self._scale
             self._rq[L.soft] = 1.0 / (p.rho2 * c * c) if p.rho2 > 0 else 1e30
             self._w[L.soft] = p.rho * c
@@ -227,7 +228,6 @@ class DAQPBackend:
             if self.time_limit_ms is not None and np.isfinite(self.time_limit_ms):
                 settings["time_limit"] = 1e-3 * self.time_limit_ms
             self._model.settings = settings
-            rescaled = True
         else:
             rows = G if len(L.rows) else None  # (DAQP's update rejects an empty A)
             if self._cold or not self.settings.warm_start:  # an empty working set
